@@ -1,0 +1,1 @@
+"""Many scenes: studies, designs, runners, datasets, analysis and reports."""

@@ -1,0 +1,1 @@
+"""One scene of the shot jet: validated scene in, result out."""
