@@ -1,0 +1,96 @@
+"""What :func:`solver.simulate` returns: a result object that says what happened."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from solver.scene import Scene
+
+# Every scalar metric a run reports, with its unit and meaning (datasets copy these into attrs).
+METRICS: dict[str, tuple[str, str]] = {
+    "shots": ("1", "shots emitted by the nozzle"),
+    "plate_impacts": ("1", "shot-plate impacts, all (a resting contact counts once)"),
+    "first_impacts": ("1", "shots that reached the plate at least once"),
+    "never_reached": ("1", "shots that left the scene without touching the plate"),
+    "resting_contacts": ("1", "impacts that ended in a shot resting on the plate"),
+    "shot_collisions": ("1", "shot-shot collisions"),
+    "energy_to_plate_J": ("J", "kinetic energy transferred to the plate, total"),
+    "energy_per_impact_J": ("J", "mean energy transferred per plate impact"),
+    "energy_per_shot_J": ("J", "energy transferred to the plate per emitted shot"),
+    "first_impact_velocity_m_s": ("m/s", "mean normal velocity of first impacts"),
+    "impact_velocity_m_s": ("m/s", "mean normal velocity of all plate impacts"),
+    "impact_velocity_max_m_s": ("m/s", "largest normal impact velocity"),
+    "impact_spread_mm": ("mm", "standard deviation of the first-impact position x"),
+    "collision_height_mm": ("mm", "mean height of shot-shot collisions above the plate"),
+    "simulated_time_s": ("s", "simulated time until the last shot left"),
+    "steps": ("1", "time steps taken"),
+    "shot_steps": ("1", "shot-steps integrated (shots in flight summed over steps)"),
+}
+
+# Histograms a run reports: name -> (quantity, unit of the bins, weight).
+HISTOGRAMS: dict[str, tuple[str, str, str]] = {
+    "impact_x": ("plate impact position x", "mm", "impacts"),
+    "impact_velocity": ("normal impact velocity", "m/s", "impacts"),
+    "impact_energy_x": ("energy transferred to the plate by position x", "mm", "J"),
+    "collision_x": ("shot-shot collision position x", "mm", "collisions"),
+    "collision_z": ("shot-shot collision height z", "mm", "collisions"),
+    "collision_vz": ("axial velocity of colliding shots", "m/s", "shots"),
+}
+
+
+@dataclass(frozen=True)
+class Histogram:
+    """Counts (or summed weights) over bins; ``edges`` has one more entry than ``counts``."""
+
+    name: str
+    edges: np.ndarray
+    counts: np.ndarray
+    quantity: str
+    units: str
+    weight: str
+
+    @property
+    def centres(self) -> np.ndarray:
+        return 0.5 * (self.edges[1:] + self.edges[:-1])
+
+
+@dataclass
+class SimulationResult:
+    """One scene's outcome, in the manner of scipy's OdeResult.
+
+    ``status`` is ``"success"`` when every shot left the scene, ``"max_time"`` when the time limit
+    stopped the run first; ``message`` says why in words.
+    """
+
+    status: str
+    message: str
+    scene: Scene
+    metrics: dict[str, float]
+    histograms: dict[str, Histogram]
+    impacts: pd.DataFrame | None = None
+    collisions: pd.DataFrame | None = None
+    trajectories: pd.DataFrame | None = None
+    warnings: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    def summary(self) -> str:
+        m = self.metrics
+        lines = [
+            f"status: {self.status} ({self.message})",
+            f"shots {m['shots']:.0f}, plate impacts {m['plate_impacts']:.0f} "
+            f"(first {m['first_impacts']:.0f}, resting {m['resting_contacts']:.0f}), "
+            f"never reached {m['never_reached']:.0f}, shot-shot collisions "
+            f"{m['shot_collisions']:.0f}",
+            f"energy to the plate {m['energy_to_plate_J'] * 1e3:.4g} mJ, mean first-impact "
+            f"normal velocity {m['first_impact_velocity_m_s']:.4g} m/s",
+            "timings: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in self.timings.items()),
+        ]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)

@@ -1,0 +1,374 @@
+"""The scene schema: defaults (the paper's Table 1), units converted once, errors that name the key.
+
+A scene file holds a ``scene:`` section (or is the section itself). Keys carry their unit in the
+name (``diameter_mm``); inside the solver everything is SI. ``load_scene`` validates the whole
+mapping before any work starts and returns a frozen :class:`Scene`.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+
+class SceneError(ValueError):
+    """A scene that the solver cannot run; the message names the key and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One scene key: its default, type and allowed range (bounds in the key's own unit)."""
+
+    default: Any
+    kind: type | tuple = float
+    low: float | None = None  # inclusive unless low_open
+    high: float | None = None  # inclusive unless high_open
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple | None = None
+    optional: bool = False  # default None allowed
+    doc: str = ""
+
+    def describe(self) -> str:
+        if self.choices is not None:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lo = "-inf" if self.low is None else f"{self.low:g}"
+        hi = "inf" if self.high is None else f"{self.high:g}"
+        left = "(" if self.low_open or self.low is None else "["
+        right = ")" if self.high_open or self.high is None else "]"
+        kind = "an integer" if self.kind is int else "a number"
+        return f"{kind} in {left}{lo}, {hi}{right}"
+
+
+# Flat schema: dotted path -> Field. Defaults are Table 1 of the paper and physics.md.
+SCHEMA: dict[str, Field] = {
+    "dimension": Field(2, int, choices=(2, 3), doc="2: the paper's planar section; 3: full jet"),
+    "shots": Field(250, int, 1, 1e9, doc="shots emitted by the nozzle"),
+    "seed": Field(1, int, 0, 2**63 - 1, doc="seed of the nozzle sampling"),
+    "shot.diameter_mm": Field(1.18, float, 0, 20, low_open=True),
+    "shot.density_kg_m3": Field(7850.0, float, 0, 30000, low_open=True),
+    "nozzle.diameter_mm": Field(9.5, float, 0, 500, low_open=True),
+    "nozzle.standoff_mm": Field(120.0, float, 0, 2000, low_open=True),
+    "nozzle.exit_velocity_m_s": Field(28.0, float, 0, 500, low_open=True,
+                                      doc="mean shot speed over the exit"),
+    "nozzle.opening_angle_deg": Field(45.0, float, 0, 180, high_open=True),
+    "nozzle.mass_flow_kg_min": Field(5.0, float, 0, 1000, low_open=True),
+    "nozzle.rate_shots_s": Field(None, float, 0, 1e9, low_open=True, optional=True,
+                                 doc="emission rate of this scene's section; replaces mass flow"),
+    "nozzle.spread_edge_deg": Field(None, float, 0, 90, optional=True,
+                                    doc="std of the direction at the exit edge; default alpha/4"),
+    "nozzle.divergence_edge_deg": Field(0.0, float, -90, 90,
+                                        doc="mean direction angle at the exit edge"),
+    "nozzle.speed_jitter": Field(0.0, float, 0, 1, doc="relative Gaussian jitter of shot speed"),
+    "plate.restitution": Field(0.5, float, 0, 1, low_open=True),
+    "plate.half_width_mm": Field(100.0, float, 0, 10000, low_open=True),
+    "plate.rest_speed_m_s": Field(0.05, float, 0, 10,
+                                  doc="rebound speed below which a shot rests on the plate"),
+    "air.density_kg_m3": Field(1.204, float, 0, 100),
+    "air.viscosity_pa_s": Field(1.81e-5, float, 0, 1, low_open=True),
+    "gravity_m_s2": Field(9.81, float, -1000, 1000,
+                          doc="along -z (towards the plate); negative points away from it"),
+    "physics.drag": Field(True, bool),
+    "physics.gravity": Field(True, bool),
+    "physics.added_mass": Field(True, bool),
+    "physics.shot_collisions": Field(True, bool),
+    "physics.shot_restitution": Field(1.0, float, 0, 1, low_open=True,
+                                      doc="shot-shot restitution; 1 is elastic"),
+    "solver.integrator": Field("kdk", str, choices=("kdk", "euler"),
+                               doc="kdk: 2nd-order kick-drift-kick; euler: 1st-order"),
+    "solver.step_us": Field(50.0, float, 0, 1e5, low_open=True, doc="time step"),
+    "solver.max_time_s": Field(None, float, 0, 1e6, low_open=True, optional=True,
+                               doc="simulated time limit; default: emission time + 2 s"),
+    "solver.flow_terms": Field(None, int, 1, 200000, optional=True,
+                               doc="series terms of the flow table; default from solver.flow"),
+    "outputs.trajectories": Field(0, int, 0, 100000, doc="record the paths of the first N shots"),
+    "outputs.trajectory_stride": Field(1, int, 1, 100000, doc="keep every N-th step of a path"),
+    "outputs.events": Field(True, bool, doc="per-impact and per-collision tables"),
+    "outputs.histograms": Field(True, bool),
+    "outputs.bins": Field(40, int, 2, 10000),
+    "outputs.velocity_max_m_s": Field(60.0, float, 0, 1000, low_open=True,
+                                      doc="range of the velocity histograms"),
+    "outputs.height_max_mm": Field(200.0, float, 0, 10000, low_open=True,
+                                   doc="range of the collision height histogram"),
+    "injection.initial_states": Field(None, list, optional=True,
+                                      doc="one row per shot, SI: [x, z, vx, vz] (2D)"),
+}
+
+
+def default_scene() -> dict:
+    """The nested default scene (Table 1), in the file's units."""
+    nested: dict = {}
+    for path, field in SCHEMA.items():
+        _set(nested, path, copy.deepcopy(field.default))
+    return nested
+
+
+def _set(tree: dict, path: str, value: Any) -> None:
+    *parents, leaf = path.split(".")
+    for key in parents:
+        tree = tree.setdefault(key, {})
+    tree[leaf] = value
+
+
+def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        if not isinstance(key, str):
+            raise SceneError(f"scene key {path!r} must be a string")
+        is_section = any(p.startswith(path + ".") for p in SCHEMA)
+        if isinstance(value, Mapping) and is_section:
+            flat.update(_flatten(value, path + "."))
+        elif is_section and path not in SCHEMA:
+            raise SceneError(f"scene key {path!r} is a section and must be a mapping")
+        else:
+            flat[path] = value
+    return flat
+
+
+def _unknown_key_message(path: str) -> str:
+    close = difflib.get_close_matches(path, list(SCHEMA), n=1, cutoff=0.6)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    units = ""
+    if close and close[0].rsplit("_", 1)[-1] != path.rsplit("_", 1)[-1]:
+        units = " (the unit is part of the key name)"
+    return f"unknown scene key {path!r}{hint}{units}"
+
+
+def _check_value(path: str, value: Any, field: Field) -> Any:
+    if value is None:
+        if field.optional:
+            return None
+        raise SceneError(f"scene key {path!r} must be set: {field.describe()}")
+    if field.kind is bool:
+        if not isinstance(value, bool):
+            raise SceneError(f"scene key {path!r} must be true or false, got {value!r}")
+        return value
+    if field.kind is str:
+        if value not in field.choices:
+            raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
+        return value
+    if field.kind is list:
+        return value  # checked with the geometry it depends on
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
+    if field.kind is int:
+        if float(value) != int(value):
+            raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+    if not math.isfinite(value):
+        raise SceneError(f"scene key {path!r} must be finite, got {value!r}")
+    if field.choices is not None and value not in field.choices:
+        raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
+    low_bad = field.low is not None and (
+        value <= field.low if field.low_open else value < field.low
+    )
+    high_bad = field.high is not None and (
+        value >= field.high if field.high_open else value > field.high
+    )
+    if low_bad or high_bad:
+        raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene in SI units. Build it with :func:`load_scene`."""
+
+    dimension: int
+    shots: int
+    seed: int
+    shot_diameter: float  # m
+    shot_density: float  # kg/m3
+    nozzle_diameter: float  # m
+    standoff: float  # m
+    exit_velocity: float  # m/s, mean shot speed over the exit
+    opening_angle: float  # rad
+    mass_flow: float  # kg/s
+    rate: float | None  # shots/s of this scene's section, overrides mass_flow
+    spread_edge: float  # rad
+    divergence_edge: float  # rad
+    speed_jitter: float
+    restitution: float
+    half_width: float  # m
+    rest_speed: float  # m/s
+    air_density: float
+    air_viscosity: float
+    gravity: tuple[float, float, float]  # m/s2, vector
+    drag: bool
+    added_mass: bool
+    shot_collisions: bool
+    shot_restitution: float
+    integrator: str
+    step: float  # s
+    max_time: float | None  # s
+    flow_terms: int | None
+    trajectories: int
+    trajectory_stride: int
+    events: bool
+    histograms: bool
+    bins: int
+    velocity_max: float  # m/s
+    height_max: float  # m
+    initial_states: np.ndarray | None  # (shots, 2*dimension), SI
+    source: dict  # the normalised nested mapping in file units, for provenance
+
+    @property
+    def nozzle_radius(self) -> float:
+        return 0.5 * self.nozzle_diameter
+
+    @property
+    def shot_mass(self) -> float:
+        return self.shot_density * math.pi / 6.0 * self.shot_diameter**3
+
+    @property
+    def density_ratio(self) -> float:
+        """rho* = rho_f / rho_p of eq. (2)."""
+        return self.air_density / self.shot_density
+
+
+def read_scene_mapping(scene: Mapping | str | Path) -> dict:
+    """The raw ``scene:`` mapping of a YAML file, or the mapping itself."""
+    if isinstance(scene, str | Path):
+        path = Path(scene)
+        if not path.is_file():
+            raise SceneError(f"scene file {str(path)!r} does not exist")
+        with path.open() as handle:
+            data = yaml.safe_load(handle) or {}
+        if not isinstance(data, Mapping):
+            raise SceneError(f"scene file {str(path)!r} must hold a mapping")
+        data = data.get("scene", data)
+    else:
+        data = scene
+    if not isinstance(data, Mapping):
+        raise SceneError("the scene must be a mapping of keys (a 'scene:' section)")
+    return dict(data)
+
+
+def load_scene(scene: Mapping | str | Path | Scene) -> Scene:
+    """Validate a scene (mapping, YAML path, or Scene) against the schema; SI units out."""
+    if isinstance(scene, Scene):
+        return scene
+    given = _flatten(read_scene_mapping(scene))
+    for path in given:
+        if path not in SCHEMA:
+            raise SceneError(_unknown_key_message(path))
+    values = {path: _check_value(path, given.get(path, f.default), f) for path, f in SCHEMA.items()}
+    source: dict = {}
+    for path, value in values.items():
+        _set(source, path, copy.deepcopy(value))
+    return _build(values, source)
+
+
+def _build(v: dict[str, Any], source: dict) -> Scene:
+    mm = 1e-3
+    d = v["shot.diameter_mm"] * mm
+    nozzle_d = v["nozzle.diameter_mm"] * mm
+    standoff = v["nozzle.standoff_mm"] * mm
+    half_width = v["plate.half_width_mm"] * mm
+    if nozzle_d > 2 * half_width:
+        raise SceneError(
+            f"scene key 'nozzle.diameter_mm' must not exceed the plate's width "
+            f"(2 * plate.half_width_mm = {2 * v['plate.half_width_mm']:g}), "
+            f"got {v['nozzle.diameter_mm']:g}"
+        )
+    if standoff <= d:
+        raise SceneError(
+            f"scene key 'nozzle.standoff_mm' must exceed the shot diameter "
+            f"({v['shot.diameter_mm']:g} mm), got {v['nozzle.standoff_mm']:g}"
+        )
+    alpha = math.radians(v["nozzle.opening_angle_deg"])
+    spread = v["nozzle.spread_edge_deg"]
+    spread_edge = alpha / 4.0 if spread is None else math.radians(spread)
+    dimension = v["dimension"]
+    states = _check_injection(v["injection.initial_states"], dimension, d, standoff, half_width)
+    shots = v["shots"] if states is None else len(states)
+    g = v["gravity_m_s2"] if v["physics.gravity"] else 0.0
+    if states is not None:
+        source["shots"] = shots
+    return Scene(
+        dimension=dimension,
+        shots=shots,
+        seed=v["seed"],
+        shot_diameter=d,
+        shot_density=v["shot.density_kg_m3"],
+        nozzle_diameter=nozzle_d,
+        standoff=standoff,
+        exit_velocity=v["nozzle.exit_velocity_m_s"],
+        opening_angle=alpha,
+        mass_flow=v["nozzle.mass_flow_kg_min"] / 60.0,
+        rate=v["nozzle.rate_shots_s"],
+        spread_edge=spread_edge,
+        divergence_edge=math.radians(v["nozzle.divergence_edge_deg"]),
+        speed_jitter=v["nozzle.speed_jitter"],
+        restitution=v["plate.restitution"],
+        half_width=half_width,
+        rest_speed=v["plate.rest_speed_m_s"],
+        air_density=v["air.density_kg_m3"],
+        air_viscosity=v["air.viscosity_pa_s"],
+        gravity=(0.0, 0.0, -g),
+        drag=v["physics.drag"] and v["air.density_kg_m3"] > 0,
+        added_mass=v["physics.added_mass"],
+        shot_collisions=v["physics.shot_collisions"],
+        shot_restitution=v["physics.shot_restitution"],
+        integrator=v["solver.integrator"],
+        step=v["solver.step_us"] * 1e-6,
+        max_time=v["solver.max_time_s"],
+        flow_terms=v["solver.flow_terms"],
+        trajectories=v["outputs.trajectories"],
+        trajectory_stride=v["outputs.trajectory_stride"],
+        events=v["outputs.events"],
+        histograms=v["outputs.histograms"],
+        bins=v["outputs.bins"],
+        velocity_max=v["outputs.velocity_max_m_s"],
+        height_max=v["outputs.height_max_mm"] * mm,
+        initial_states=states,
+        source=source,
+    )
+
+
+def _check_injection(
+    rows: Any, dimension: int, d: float, standoff: float, half_width: float
+) -> np.ndarray | None:
+    key = "injection.initial_states"
+    if rows is None:
+        return None
+    width = 2 * dimension
+    layout = "[x, z, vx, vz]" if dimension == 2 else "[x, y, z, vx, vy, vz]"
+    if not isinstance(rows, list | tuple) or len(rows) == 0:
+        raise SceneError(f"scene key {key!r} must be a non-empty list of rows {layout} (SI)")
+    for i, row in enumerate(rows):
+        ok = isinstance(row, list | tuple) and len(row) == width and all(
+            isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c)
+            for c in row
+        )
+        if not ok:
+            raise SceneError(
+                f"scene key {key!r}, row {i}: must be {width} finite numbers {layout} "
+                f"in m and m/s for dimension {dimension}, got {row!r}"
+            )
+    states = np.asarray(rows, dtype=np.float64)
+    z = states[:, dimension - 1]
+    lateral = np.abs(states[:, 0]) if dimension == 2 else np.hypot(states[:, 0], states[:, 1])
+    for i in range(len(states)):
+        if not (0.5 * d <= z[i] <= standoff):
+            raise SceneError(
+                f"scene key {key!r}, row {i}: z = {z[i]:g} m must lie in "
+                f"[d/2, standoff] = [{0.5 * d:g}, {standoff:g}] m"
+            )
+        if lateral[i] > half_width:
+            raise SceneError(
+                f"scene key {key!r}, row {i}: the shot starts beyond the plate's half width "
+                f"({half_width:g} m)"
+            )
+    return states
