@@ -1,0 +1,604 @@
+"""Sensitivity of a study's metrics to its factors: Dataset in, tidy pandas DataFrame out.
+
+Every function takes the study Dataset (layout in notes/contracts.md: dimension ``run`` with the
+coordinates ``point``, ``replicate``, one per factor, and ``status``; one variable per metric) and a
+list of metrics (default: the headline metrics present), and returns one row per metric and factor
+(or level, or index). Uncertainty always comes with the number:
+
+- *replicate noise*: the pooled scatter of the replicates of one design point (pure error). When
+  a design has no replicates, the residual of the additive main-effects model stands in for it, and
+  the ``noise_source`` column says so.
+- Sobol and Morris indices carry SALib's bootstrap intervals.
+
+Main effects and variance shares are exact only for balanced, orthogonal designs (full factorial,
+two-level fractions, orthogonal arrays); :func:`anova` refuses other designs rather than print
+shares that depend on the order of the factors.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+from SALib.analyze import morris as salib_morris
+from SALib.analyze import sobol as salib_sobol
+from scipy import stats
+
+HEADLINE_METRICS = (
+    "energy_to_plate_J",
+    "shot_collisions",
+    "plate_impacts",
+    "first_impact_velocity_m_s",
+    "never_reached",
+)
+# Factors with more distinct values than this (random or quasi-random designs) are grouped into
+# quantile bins for main effects and response distributions.
+MAX_LEVELS = 9
+QUANTILE_BINS = 5
+REPLICATE_NOISE = "replicate noise"
+RESIDUAL = "residual"
+
+# ---------------------------------------------------------------------------------------------
+# What the Dataset says about itself
+
+
+def factor_specs(ds: xr.Dataset) -> dict[str, dict[str, Any]]:
+    """The study's factors in design order: name -> {path, levels or bounds, units}."""
+    return json.loads(ds.attrs["factors"])
+
+
+def factor_names(ds: xr.Dataset) -> list[str]:
+    return list(factor_specs(ds))
+
+
+def design_spec(ds: xr.Dataset) -> dict[str, Any]:
+    """The design attr as one flat dict: ``type`` plus its options (nested or not)."""
+    raw = json.loads(ds.attrs.get("design") or "{}")
+    if isinstance(raw, str):
+        return {"type": raw}
+    options = raw.get("options")
+    flat = {k: v for k, v in raw.items() if k != "options"}
+    return {**options, **flat} if isinstance(options, dict) else flat
+
+
+def design_type(ds: xr.Dataset) -> str:
+    spec = design_spec(ds)
+    return str(spec.get("type") or spec.get("kind") or spec.get("name") or "unknown")
+
+
+def metric_names(ds: xr.Dataset, metrics: list[str] | str | None = None) -> list[str]:
+    """The metrics asked for (checked), or the headline metrics the Dataset holds."""
+    if isinstance(metrics, str):
+        metrics = [metrics]
+    if metrics is None:
+        metrics = [m for m in HEADLINE_METRICS if m in ds.data_vars]
+        return metrics or [str(v) for v in ds.data_vars if ds[v].dims == ("run",)
+                           and v != "wall_time_s" and np.issubdtype(ds[v].dtype, np.number)]
+    missing = [m for m in metrics if m not in ds.data_vars]
+    if missing:
+        raise KeyError(f"metrics not in the dataset: {missing}; it holds {sorted(ds.data_vars)}")
+    return list(metrics)
+
+
+def runs(ds: xr.Dataset, metrics: list[str] | None = None) -> pd.DataFrame:
+    """One row per run: point, replicate, factors, status, and the metrics (NaN where failed)."""
+    metrics = metric_names(ds, metrics)
+    columns = ["point", "replicate", *factor_names(ds), "status"]
+    table = pd.DataFrame({c: ds[c].values for c in columns + metrics})
+    return table.sort_values(["point", "replicate"], kind="stable").reset_index(drop=True)
+
+
+def units(ds: xr.Dataset, name: str) -> str:
+    return str(ds[name].attrs.get("units", "")) if name in ds.variables else ""
+
+
+# ---------------------------------------------------------------------------------------------
+# Levels, balance and noise
+
+
+def _level_column(values: pd.Series) -> pd.Series:
+    """Design levels as they are, or quantile bins labelled by their mean for continuous factors."""
+    if values.nunique() <= MAX_LEVELS:
+        return values
+    bins = pd.qcut(values, QUANTILE_BINS, duplicates="drop")
+    return values.groupby(bins, observed=True).transform("mean")
+
+
+def _is_orthogonal(table: pd.DataFrame, factors: list[str]) -> bool:
+    """Balanced levels and every pair of factors crossed in proportion (an orthogonal design)."""
+    n = len(table)
+    for f in factors:
+        counts = table[f].value_counts()
+        if counts.nunique() != 1 or len(counts) < 2:
+            return False
+    for a, b in itertools.combinations(factors, 2):
+        cross = pd.crosstab(table[a], table[b]).to_numpy()
+        expected = np.outer(cross.sum(axis=1), cross.sum(axis=0)) / n
+        if not np.allclose(cross, expected):
+            return False
+    return True
+
+
+def _pure_error(table: pd.DataFrame, metric: str) -> tuple[float, int]:
+    """Sum of squares and degrees of freedom of the replicates about their point means."""
+    y = table[metric]
+    point_mean = y.groupby(table["point"]).transform("mean")
+    return float(((y - point_mean) ** 2).sum()), int(len(y) - table["point"].nunique())
+
+
+def _additive_residual(table: pd.DataFrame, metric: str, factors: list[str]) -> tuple[float, int]:
+    """Residual sum of squares and df of the least-squares additive (main effects) model."""
+    X = pd.get_dummies(table[factors].astype(str), drop_first=True, dtype=float)
+    X.insert(0, "intercept", 1.0)
+    y = table[metric].to_numpy(float)
+    coef, *_ = np.linalg.lstsq(X.to_numpy(), y, rcond=None)
+    rank = np.linalg.matrix_rank(X.to_numpy())
+    return float(((y - X.to_numpy() @ coef) ** 2).sum()), int(len(y) - rank)
+
+
+def noise_estimate(table: pd.DataFrame, metric: str, factors: list[str]) -> tuple[float, int, str]:
+    """Standard deviation of one run's metric due to noise: (sigma, df, source).
+
+    Replicates give it directly (pure error). Without replicates the additive model's residual is
+    the next best thing: it also holds the interactions, so it overstates noise. Zero df: NaN.
+    """
+    ss, df = _pure_error(table, metric)
+    source = REPLICATE_NOISE
+    if df == 0:
+        ss, df = _additive_residual(table, metric, factors)
+        source = RESIDUAL
+    if df == 0:
+        return float("nan"), 0, "none"
+    return float(np.sqrt(ss / df)), df, source
+
+
+@lru_cache(maxsize=256)
+def _studentized_range(confidence: float, k: int, df: float) -> float:
+    return float(stats.studentized_range.ppf(confidence, k, df))
+
+
+def _t(confidence: float, df: float) -> float:
+    return float(stats.t.ppf(0.5 + confidence / 2, df)) if df > 0 else float("nan")
+
+
+# ---------------------------------------------------------------------------------------------
+# Main effects and their ranges
+
+
+def _point_table(table: pd.DataFrame, metric: str, factors: list[str]) -> pd.DataFrame:
+    """One row per design point that has a result: its levels, mean over replicates, and count."""
+    grouped = table.groupby("point")
+    points = grouped[factors].first().apply(_level_column)
+    return points.assign(mean=grouped[metric].mean(), n=grouped[metric].count())
+
+
+def main_effects(
+    ds: xr.Dataset, metrics: list[str] | str | None = None, confidence: float = 0.95
+) -> pd.DataFrame:
+    """The mean of each metric at each level of each factor, with its confidence interval.
+
+    A level mean averages the design points at that level (each point the mean of its
+    replicates), so a failed replicate does not unbalance the design. In an orthogonal design the
+    other factors cancel out of a level mean and only replicate noise blurs it: ``noise`` is its
+    standard error. In other designs (random, one-at-a-time) the other factors blur it too, and the
+    scatter of the runs within the level stands in (``noise_source`` "within level"). Continuous
+    factors are grouped into quantile bins, each labelled by its mean value (``binned``).
+    """
+    factors = factor_names(ds)
+    rows = []
+    for metric in metric_names(ds, metrics):
+        table = runs(ds, [metric]).dropna(subset=[metric])
+        points = _point_table(table, metric, factors)
+        orthogonal = _is_orthogonal(points, factors)
+        binned = table.copy()
+        binned[factors] = points.loc[table["point"], factors].to_numpy()
+        sigma, df, source = noise_estimate(binned, metric, factors)
+        for factor in factors:
+            by_level = points.groupby(factor)
+            stats_ = pd.DataFrame({
+                "mean": by_level["mean"].mean(), "n": by_level["n"].sum(),
+                # var of a mean of point means: sigma^2 sum(1/n_p) / P^2
+                "se": sigma * np.sqrt(by_level["n"].agg(lambda n: (1 / n).sum() / len(n) ** 2)),
+            })
+            level_df, level_source = df, source
+            if not orthogonal:
+                levels = points.loc[table["point"], factor].to_numpy()
+                within = table[metric].groupby(levels).var(ddof=1).mul(stats_["n"] - 1).sum()
+                level_df, level_source = int(len(table) - len(stats_)), "within level"
+                pooled = np.sqrt(within / level_df) if level_df > 0 else np.nan
+                stats_["se"] = pooled / np.sqrt(stats_["n"])
+            half = _t(confidence, level_df) * stats_["se"]
+            rows.append(pd.DataFrame({
+                "metric": metric, "factor": factor, "level": stats_.index.astype(float),
+                "mean": stats_["mean"], "ci_low": stats_["mean"] - half,
+                "ci_high": stats_["mean"] + half, "n": stats_["n"].astype(int),
+                "noise": stats_["se"], "noise_df": level_df, "noise_source": level_source,
+                "binned": bool(table[factor].nunique() > MAX_LEVELS),
+                "units": units(ds, metric), "factor_units": units(ds, factor),
+            }))
+    return pd.concat(rows, ignore_index=True)
+
+
+def effect_ranges(
+    ds: xr.Dataset,
+    metrics: list[str] | str | None = None,
+    confidence: float = 0.95,
+    effects: pd.DataFrame | None = None,
+) -> pd.DataFrame:
+    """Per metric and factor: how far the level means spread (max - min), against their noise.
+
+    ``noise`` is the spread that noise alone would exceed with probability 1 - confidence: the
+    studentized range of k level means (Tukey's test), so testing the widest pair of k levels does
+    not flatter small effects. ``significant`` is False, and ``verdict`` says so in words, when
+    the range is smaller than that.
+    """
+    effects = main_effects(ds, metrics, confidence) if effects is None else effects
+    rows = []
+    for (metric, factor), group in effects.groupby(["metric", "factor"], sort=False):
+        low, high = group.loc[group["mean"].idxmin()], group.loc[group["mean"].idxmax()]
+        spread = high["mean"] - low["mean"]
+        k, df = len(group), group["noise_df"].iloc[0]
+        se = float(np.sqrt(np.mean(group["noise"] ** 2)))
+        threshold = _studentized_range(confidence, k, float(df)) * se if df > 0 else np.nan
+        source = group["noise_source"].iloc[0]
+        if np.isnan(threshold):
+            significant, verdict = pd.NA, "noise unknown (no replicates, no residual)"
+        elif spread > threshold:
+            significant, verdict = True, f"above {source}"
+        else:
+            significant, verdict = False, f"smaller than {source}"
+        rows.append({
+            "metric": metric, "factor": factor, "range": spread,
+            "level_of_min": low["level"], "level_of_max": high["level"],
+            "direction": _direction(group), "noise": threshold, "noise_source": source,
+            "significant": significant, "verdict": verdict, "units": group["units"].iloc[0],
+        })
+    return pd.DataFrame(rows)
+
+
+def _direction(group: pd.DataFrame) -> str:
+    """'increasing', 'decreasing' or 'non-monotonic' in the factor, from the rank correlation."""
+    rho = stats.spearmanr(group["level"], group["mean"]).statistic if len(group) > 2 else (
+        np.sign(group["mean"].iloc[-1] - group["mean"].iloc[0]))
+    if np.isnan(rho):
+        return "flat"
+    return "increasing" if rho >= 0.8 else "decreasing" if rho <= -0.8 else "non-monotonic"
+
+
+# ---------------------------------------------------------------------------------------------
+# Variance shares and interactions
+
+
+def interactions_resolved(ds: xr.Dataset) -> tuple[bool, str]:
+    """Whether the design estimates two-factor interactions free of other effects, and why.
+
+    Decided from the points themselves, not the design's name: a full factorial (every level
+    combination present) or a two-level design whose main-effect and pairwise-product columns are
+    mutually orthogonal (resolution V or above).
+    """
+    factors = factor_names(ds)
+    table = runs(ds, []).drop_duplicates("point")[factors]
+    kind = design_type(ds)
+    if len(factors) < 2:
+        return False, "a single factor has no interactions"
+    if not _is_orthogonal(table, factors):
+        return False, f"the {kind} design is not orthogonal: effects are confounded"
+    counts = table.nunique()
+    if len(table.drop_duplicates()) == int(np.prod(counts)):
+        return True, f"the {kind} design holds every level combination"
+    if (counts == 2).all():
+        coded = table.apply(lambda c: np.where(c == c.max(), 1.0, -1.0))
+        pairs = [coded[a] * coded[b] for a, b in itertools.combinations(factors, 2)]
+        X = np.column_stack([np.ones(len(coded)), coded.to_numpy(), *pairs])
+        if np.allclose(X.T @ X, len(coded) * np.eye(X.shape[1])):
+            return True, f"the two-level {kind} design is of resolution V or above"
+        return False, (f"the two-level {kind} design is of resolution below V: two-factor "
+                       "interactions are aliased with each other or with main effects")
+    return False, (f"the {kind} design is a fraction of a multi-level factorial: two-factor "
+                   "interactions are aliased with main effects and the residual")
+
+
+def anova(
+    ds: xr.Dataset, metrics: list[str] | str | None = None, interactions: bool | None = None
+) -> pd.DataFrame:
+    """Share of each metric's variance explained by each factor, for balanced orthogonal designs.
+
+    Rows per metric: one per factor (sum of squares of its level means, exact for balanced
+    orthogonal designs), one per pair of factors when ``interactions`` (default: when the design
+    resolves them), ``residual`` (what the model leaves: unresolved interactions), and
+    ``replicate noise`` (pure error) when there are replicates. ``share`` sums to 1 over a metric;
+    F and p test each source against the replicate noise (or the residual without replicates).
+    """
+    metrics = metric_names(ds, metrics)
+    factors = factor_names(ds)
+    resolved, reason = interactions_resolved(ds)
+    if interactions and not resolved:
+        raise ValueError(f"interactions are not resolved: {reason}")
+    with_pairs = resolved if interactions is None else interactions
+    frames = []
+    for metric in metrics:
+        every = runs(ds, [metric])
+        table = every.dropna(subset=[metric])
+        if not _is_orthogonal(table.drop_duplicates("point"), factors):
+            raise ValueError(
+                f"{metric}: the {design_type(ds)} design (with {len(every) - len(table)} failed "
+                "runs left out) is not balanced and orthogonal, so variance shares would depend on "
+                "the order of the factors; use Sobol indices or main effects instead")
+        frames.append(_anova_table(table, metric, factors, with_pairs))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _anova_table(table: pd.DataFrame, metric: str, factors: list[str], pairs: bool) -> pd.DataFrame:
+    """Sums of squares on the point means, scaled by the mean replicate count, plus pure error.
+
+    With equal replicates this is the exact run-level decomposition; a few failed replicates only
+    perturb the weights, where run-level sums over an unbalanced design would mix factors.
+    """
+    points = _point_table(table, metric, factors)
+    y, r = points["mean"], points["n"].mean()
+    grand = y.mean()
+    rows = []
+    for f in factors:
+        g = y.groupby(points[f]).agg(["mean", "count"])
+        rows.append((f, r * float((g["count"] * (g["mean"] - grand) ** 2).sum()), len(g) - 1))
+    if pairs:
+        for a, b in itertools.combinations(factors, 2):
+            cell = y.groupby([points[a], points[b]]).agg(["mean", "count"]).reset_index()
+            main_a = cell[a].map(y.groupby(points[a]).mean())
+            main_b = cell[b].map(y.groupby(points[b]).mean())
+            contrast = cell["mean"] - main_a - main_b + grand
+            df_ab = (points[a].nunique() - 1) * (points[b].nunique() - 1)
+            rows.append((f"{a}:{b}", r * float((cell["count"] * contrast**2).sum()), df_ab))
+    between = r * float(((y - grand) ** 2).sum())
+    model_ss, model_df = sum(row[1] for row in rows), sum(row[2] for row in rows)
+    residual_df = len(y) - 1 - model_df
+    if residual_df > 0:
+        rows.append((RESIDUAL, max(between - model_ss, 0.0), residual_df))
+    pure_ss, pure_df = _pure_error(table, metric)
+    if pure_df > 0:
+        rows.append((REPLICATE_NOISE, pure_ss, pure_df))
+    out = pd.DataFrame(rows, columns=["source", "sum_sq", "df"])
+    out.insert(0, "metric", metric)
+    out["mean_sq"] = out["sum_sq"] / out["df"]
+    error = out[out["source"] == (REPLICATE_NOISE if pure_df > 0 else RESIDUAL)]
+    out["F"], out["p_value"] = np.nan, np.nan
+    if len(error) and error["mean_sq"].iloc[0] > 0:
+        err_ms, err_df = error["mean_sq"].iloc[0], error["df"].iloc[0]
+        tested = out.index != error.index[0]
+        out.loc[tested, "F"] = out.loc[tested, "mean_sq"] / err_ms
+        out.loc[tested, "p_value"] = stats.f.sf(out.loc[tested, "F"], out.loc[tested, "df"],
+                                                err_df)
+    total = out["sum_sq"].sum()
+    out["share"] = out["sum_sq"] / total if total > 0 else np.nan
+    return out
+
+
+def interactions(
+    ds: xr.Dataset,
+    metrics: list[str] | str | None = None,
+    confidence: float = 0.95,
+) -> pd.DataFrame:
+    """Cell means of every pair of factors (for interaction plots), where the design resolves them.
+
+    Raises ValueError, saying why, for designs that alias two-factor interactions (orthogonal
+    arrays, low-resolution fractions, random designs). The interval uses the replicate noise.
+    """
+    resolved, reason = interactions_resolved(ds)
+    if not resolved:
+        raise ValueError(f"two-factor interactions are not resolved: {reason}")
+    factors = factor_names(ds)
+    rows = []
+    for metric in metric_names(ds, metrics):
+        table = runs(ds, [metric]).dropna(subset=[metric])
+        sigma, df, source = noise_estimate(table, metric, factors)
+        for a, b in itertools.combinations(factors, 2):
+            cells = table.groupby([a, b])[metric].agg(["mean", "count"]).reset_index()
+            half = _t(confidence, df) * sigma / np.sqrt(cells["count"])
+            rows.append(pd.DataFrame({
+                "metric": metric, "factor_a": a, "level_a": cells[a], "factor_b": b,
+                "level_b": cells[b], "mean": cells["mean"], "ci_low": cells["mean"] - half,
+                "ci_high": cells["mean"] + half, "n": cells["count"], "noise_source": source,
+            }))
+    return pd.concat(rows, ignore_index=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Sobol and Morris, through SALib
+
+
+def salib_problem(ds: xr.Dataset) -> dict[str, Any]:
+    """SALib's problem spec from the factors attr (bounds, or the range of the levels)."""
+    specs = factor_specs(ds)
+    bounds = []
+    for name, spec in specs.items():
+        if spec.get("bounds") is not None:
+            bounds.append([float(b) for b in spec["bounds"]])
+        elif spec.get("levels") is not None:
+            bounds.append([float(min(spec["levels"])), float(max(spec["levels"]))])
+        else:
+            values = ds[name].values
+            bounds.append([float(values.min()), float(values.max())])
+    return {"num_vars": len(specs), "names": list(specs), "bounds": bounds}
+
+
+def _point_means(ds: xr.Dataset, metric: str) -> pd.Series:
+    """The metric per design point in point (SALib sample) order, replicates averaged.
+
+    Averaging replicates estimates the sensitivity of the *mean* response: replicate noise would
+    otherwise count as variance no factor explains (lowering S1) and inflate every ST.
+    """
+    table = runs(ds, [metric])
+    return table.groupby("point")[metric].mean().reindex(range(int(table["point"].max()) + 1))
+
+
+def _second_order(ds: xr.Dataset, n_points: int) -> bool:
+    spec = design_spec(ds)
+    for key in ("calc_second_order", "second_order"):
+        if key in spec:
+            return bool(spec[key])
+    d = len(factor_names(ds))
+    return n_points % (2 * d + 2) == 0
+
+
+def _complete_blocks(y: np.ndarray, step: int) -> np.ndarray:
+    """Keep only the base samples whose every run succeeded (SALib needs whole blocks)."""
+    blocks = y[: len(y) // step * step].reshape(-1, step)
+    return blocks[np.isfinite(blocks).all(axis=1)].ravel()
+
+
+def sobol_indices(
+    ds: xr.Dataset,
+    metrics: list[str] | str | None = None,
+    conf_level: float = 0.95,
+    num_resamples: int = 1000,
+    seed: int = 1,
+    n_base: int | None = None,
+) -> pd.DataFrame:
+    """Sobol indices S1, ST (and S2 when sampled) with bootstrap intervals, for a ``sobol`` study.
+
+    ``estimate`` is SALib's number, ``conf`` its interval half-width. ``value`` is what to report:
+    a negative estimate whose interval covers zero is an index of zero, so ``value`` is 0 there and
+    ``note`` says so; a negative estimate beyond its interval is kept and flagged (too few base
+    samples). Base samples with a failed run are dropped whole (``n_base`` says how many remain);
+    ``n_base`` as an argument analyses only the first n base samples (for convergence).
+    """
+    problem = salib_problem(ds)
+    d = problem["num_vars"]
+    frames = []
+    for metric in metric_names(ds, metrics):
+        y = _point_means(ds, metric).to_numpy(float)
+        second = _second_order(ds, len(y))
+        step = 2 * d + 2 if second else d + 2
+        if n_base is not None:
+            y = y[: n_base * step]
+        y = _complete_blocks(y, step)
+        if len(y) < 2 * step:
+            raise ValueError(f"{metric}: fewer than 2 complete Sobol base samples")
+        if np.ptp(y) == 0:
+            raise ValueError(f"{metric} is constant over the study: it has no Sobol indices")
+        si = salib_sobol.analyze(problem, y, calc_second_order=second, conf_level=conf_level,
+                                 num_resamples=num_resamples, seed=seed)
+        frames.append(_sobol_rows(metric, problem["names"], si, second, len(y) // step))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _sobol_rows(metric: str, names: list[str], si: dict, second: bool, n: int) -> pd.DataFrame:
+    rows = [
+        {"index": index, "factor": name, "factor_b": None, "estimate": si[index][j],
+         "conf": si[f"{index}_conf"][j]}
+        for index in ("S1", "ST") for j, name in enumerate(names)
+    ]
+    if second:
+        rows += [
+            {"index": "S2", "factor": names[j], "factor_b": names[k], "estimate": si["S2"][j, k],
+             "conf": si["S2_conf"][j, k]}
+            for j, k in itertools.combinations(range(len(names)), 2)
+        ]
+    out = pd.DataFrame(rows)
+    out.insert(0, "metric", metric)
+    out["ci_low"], out["ci_high"] = out["estimate"] - out["conf"], out["estimate"] + out["conf"]
+    covers_zero = (out["estimate"] < 0) & (out["ci_high"] >= 0)
+    beyond = (out["estimate"] < 0) & ~covers_zero
+    out["value"] = out["estimate"].where(~covers_zero, 0.0)
+    out["note"] = ""
+    out.loc[covers_zero, "note"] = [f"estimate {e:.3g} ± {c:.2g} covers zero: reported as 0"
+                                    for e, c in out.loc[covers_zero, ["estimate", "conf"]].values]
+    out.loc[beyond, "note"] = "negative beyond its interval: too few base samples"
+    out["n_base"] = n
+    return out
+
+
+def sobol_convergence(
+    ds: xr.Dataset,
+    metrics: list[str] | str | None = None,
+    conf_level: float = 0.95,
+    num_resamples: int = 200,
+    seed: int = 1,
+    n_steps: list[int] | None = None,
+) -> pd.DataFrame:
+    """Sobol indices against the number of base samples (powers of two up to all of them).
+
+    Sobol sequences are balanced at powers of two, so prefixes of 2^k base samples are themselves
+    proper Sobol designs.
+    """
+    problem = salib_problem(ds)
+    n_points = int(ds["point"].max()) + 1
+    step = (2 if _second_order(ds, n_points) else 1) * problem["num_vars"] + 2
+    total = n_points // step
+    if n_steps is None:
+        n_steps = [2**k for k in range(2, int(np.log2(total)) + 1)]
+        n_steps = sorted(set(n_steps) | {total})
+    frames = [sobol_indices(ds, metrics, conf_level, num_resamples, seed, n_base=n)
+              .assign(n_base_requested=n) for n in n_steps if n <= total]
+    return pd.concat(frames, ignore_index=True)
+
+
+def _morris_levels(ds: xr.Dataset) -> int:
+    spec = design_spec(ds)
+    for key in ("num_levels", "levels", "p"):
+        if isinstance(spec.get(key), int):
+            return spec[key]
+    return 4  # SALib's default
+
+
+def morris_indices(
+    ds: xr.Dataset,
+    metrics: list[str] | str | None = None,
+    conf_level: float = 0.95,
+    num_resamples: int = 1000,
+    seed: int = 1,
+) -> pd.DataFrame:
+    """Morris screening: mu* (size of the elementary effects) and sigma (interaction/nonlinearity).
+
+    The sample matrix X is rebuilt from the factor coordinates in point order; replicates are
+    averaged per point. Elementary effects are per unit of the normalised factor range, so mu* is
+    in the metric's units and reads as "the change across the factor's range".
+    """
+    problem = salib_problem(ds)
+    names = problem["names"]
+    X = runs(ds, []).groupby("point")[names].first().to_numpy(float)
+    frames = []
+    for metric in metric_names(ds, metrics):
+        y = _point_means(ds, metric).to_numpy(float)
+        if not np.isfinite(y).all():
+            raise ValueError(f"{metric}: Morris needs every trajectory; some runs failed")
+        si = salib_morris.analyze(problem, X, y, num_resamples=num_resamples,
+                                  conf_level=conf_level, num_levels=_morris_levels(ds), seed=seed)
+        frames.append(pd.DataFrame({
+            "metric": metric, "factor": names, "mu": si["mu"], "mu_star": si["mu_star"],
+            "mu_star_conf": si["mu_star_conf"], "sigma": si["sigma"], "units": units(ds, metric),
+        }))
+    return pd.concat(frames, ignore_index=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Histograms by level (the paper's Figs. 6-10)
+
+
+def histogram_names(ds: xr.Dataset) -> list[str]:
+    return [str(v) for v in ds.data_vars if ds[v].dims == ("run", f"{v}_bin")]
+
+
+def response_distributions(ds: xr.Dataset, histogram: str) -> pd.DataFrame:
+    """A histogram averaged over the runs at each level of each factor, one row per bin.
+
+    Columns: factor, level, bin (centre), value (mean count or weight per run), n (runs).
+    """
+    hist = ds[histogram]
+    ok = np.isfinite(hist.values).all(axis=1)
+    centres = ds[f"{histogram}_bin"].values
+    frames = []
+    for factor in factor_names(ds):
+        levels = _level_column(pd.Series(ds[factor].values))
+        for level in np.unique(levels[ok]):
+            pick = ok & (levels.to_numpy() == level)
+            frames.append(pd.DataFrame({
+                "factor": factor, "level": float(level), "bin": centres,
+                "value": hist.values[pick].mean(axis=0), "n": int(pick.sum()),
+            }))
+    return pd.concat(frames, ignore_index=True)
