@@ -1,0 +1,100 @@
+"""The ``peen-doe`` command. Each subcommand is one ``_add_<name>(subparsers)`` function that
+registers its parser and a thin handler (parse, call, print); list it in ``SUBCOMMANDS``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+
+def _load_model(spec: str) -> Callable:
+    """``module:name`` -> the model callable it names."""
+    module, _, name = spec.partition(":")
+    if not module or not name:
+        raise argparse.ArgumentTypeError(f"--model must be module:name, got {spec!r}")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as error:
+        raise argparse.ArgumentTypeError(f"--model {spec!r}: {error}") from None
+
+
+def _add_run(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "run", help="run a study (design of experiments) into results/<name>/study.nc",
+        description="Run every run of a study file not stored yet; a killed or edited study "
+                    "resumes where it stopped when the same command runs again.")
+    parser.add_argument("study", type=Path, help="the study YAML file")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="worker processes (1: in this process); default 2")
+    parser.add_argument("--executor", choices=("process", "dask", "dask-local"),
+                        default="process", help="process pool (default), a Dask cluster at "
+                        "--scheduler, or a local Dask cluster of --workers workers")
+    parser.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786")
+    parser.add_argument("--out", type=Path, default=Path("results"),
+                        help="results folder (default: results); the study goes in <out>/<name>")
+    parser.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="rerun the runs stored as failed")
+    parser.add_argument("--progress", choices=("bar", "lines", "off"),
+                        help="default: a bar on a terminal, plain lines otherwise")
+    parser.add_argument("--model", type=_load_model, metavar="MODULE:NAME",
+                        help="a model callable instead of solver.simulate (e.g. for tests)")
+    parser.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from doe.runner import run_study, summary
+    from doe.study import StudyError, load_study
+
+    start = time.perf_counter()
+    try:
+        study = load_study(args.study)
+    except StudyError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    folder = args.out / study.name
+    try:
+        ds = run_study(study, workers=args.workers, executor=args.executor,
+                       scheduler=args.scheduler, out_dir=args.out, model=args.model,
+                       progress=args.progress, retry_failed=args.retry_failed)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished runs are saved under {folder / 'runs'}; "
+              "run the same command again to resume", file=sys.stderr)
+        return 130
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if not args.no_report:
+        try:
+            from doe.report import write_report
+        except ImportError:
+            pass
+        else:
+            write_report(folder)
+    print(summary(ds, time.perf_counter() - start, folder))
+    return 0
+
+
+SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (_add_run,)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="peen-doe", description="Peen-forming shot jet: scenes, studies and reports.")
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    for add in SUBCOMMANDS:
+        add(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.handler(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

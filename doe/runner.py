@@ -1,0 +1,370 @@
+"""Run a study: every run's scene through the model, on a process pool or a Dask cluster.
+
+Each finished run is stored at once, atomically, as ``results/<name>/runs/<key>.json`` where the
+key hashes the run's full scene (seed included) and the model's identity: a killed study resumes
+by skipping stored runs, and an edited study recomputes only the runs whose scene changed. The
+records are then gathered into ``study.nc`` and ``runs.csv`` (doe/dataset.py).
+
+A model is any picklable callable ``model(scene_mapping) -> result``; the default is
+``solver.simulate``. The result has the attributes of ``solver.result.SimulationResult``
+(``status``, ``message``, ``metrics``, ``histograms``, ``timings``), or is a plain mapping of
+metric name -> value, which counts as a success. :class:`FunctionModel` wraps a function of the
+factor values, e.g. a known-answer function standing in for the solver in tests.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import xarray as xr
+from tqdm import tqdm
+
+from doe.dataset import atomic_write, build_dataset, write_dataset
+from doe.study import Run, Study, load_study
+
+EXECUTORS = ("process", "dask", "dask-local")
+PROGRESS = ("bar", "lines", "off")
+BASE_OUTPUTS = {"outputs.trajectories": 100, "outputs.events": True}  # what the figures need
+
+
+@dataclass(frozen=True)
+class FunctionModel:
+    """A model from a function of the factor values: ``fn(**values) -> {metric: value}``.
+
+    ``paths`` maps each argument name to its scene path (``Study.paths``). ``fn`` must be a
+    module-level function for the process pool to pickle it. A bare number is metric ``y``.
+    """
+
+    fn: Callable[..., Mapping[str, float] | float]
+    paths: Mapping[str, str]
+
+    def __call__(self, scene: Mapping) -> Mapping[str, float]:
+        values = {name: _scene_value(scene, path) for name, path in self.paths.items()}
+        out = self.fn(**values)
+        return out if isinstance(out, Mapping) else {"y": out}
+
+    @property
+    def identity(self) -> str:
+        paths = ", ".join(f"{name}={path}" for name, path in sorted(self.paths.items()))
+        return f"{_qualified_name(self.fn)}({paths})"
+
+
+def _scene_value(scene: Mapping, path: str) -> Any:
+    node: Any = scene
+    for key in path.split("."):
+        node = node[key]
+    return node
+
+
+def _qualified_name(fn: Any) -> str:
+    return f"{getattr(fn, '__module__', '?')}:{getattr(fn, '__qualname__', type(fn).__name__)}"
+
+
+def model_identity(model: Callable) -> str:
+    """What distinguishes one model's stored results from another's."""
+    return getattr(model, "identity", None) or _qualified_name(model)
+
+
+def run_key(scene: Mapping, identity: str) -> str:
+    """The store key of a run: a hash of its full scene (seed included) and the model."""
+    text = json.dumps({"scene": scene, "model": identity}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def execute_run(model: Callable, scene: Mapping) -> dict:
+    """Run one scene; never raises: an exception or a non-finite metric is a failed record."""
+    start = time.perf_counter()
+    try:
+        record = _record_of(model(scene))
+    except Exception as error:  # the study goes on; the record says what happened
+        record = {"status": "failed", "message": f"{type(error).__name__}: {error}",
+                  "metrics": {}, "histograms": {}, "timings": {}, "warnings": [],
+                  "traceback": traceback.format_exc()}
+    record["wall_time_s"] = time.perf_counter() - start
+    return record
+
+
+def _record_of(result: Any) -> dict:
+    """A JSON-able record of a model's result."""
+    if isinstance(result, Mapping):
+        status, message, metrics, histograms, timings, warnings = (
+            "success", "", result, {}, {}, [])
+    else:
+        status, message = result.status, result.message
+        metrics, histograms = result.metrics, result.histograms
+        timings, warnings = getattr(result, "timings", {}), getattr(result, "warnings", [])
+    metrics = {name: float(value) for name, value in metrics.items()}
+    bad = [name for name, value in metrics.items() if not math.isfinite(value)]
+    if bad:
+        status, message = "failed", f"non-finite metrics: {', '.join(bad)}" + (
+            f" ({message})" if message else "")
+    return {
+        "status": status,
+        "message": message,
+        "metrics": metrics,
+        "histograms": {name: _histogram_record(h) for name, h in histograms.items()},
+        "timings": {name: float(value) for name, value in timings.items()},
+        "warnings": list(warnings),
+    }
+
+
+def _histogram_record(h: Any) -> dict:
+    return {"edges": [float(e) for e in h.edges], "counts": [float(c) for c in h.counts],
+            "quantity": h.quantity, "units": h.units, "weight": h.weight}
+
+
+@dataclass(frozen=True)
+class RunStore:
+    """Finished runs, one JSON file per run key."""
+
+    directory: Path
+
+    def path(self, key: str) -> Path:
+        return self.directory / f"{key}.json"
+
+    def read(self, key: str) -> dict | None:
+        try:
+            return json.loads(self.path(key).read_text())
+        except (OSError, ValueError):
+            return None  # absent (or unreadable: recomputed)
+
+    def write(self, key: str, record: dict) -> None:
+        atomic_write(self.path(key), json.dumps(record, indent=1).encode())
+
+
+# Executors: each takes the pending runs and yields (run, record) as runs finish.
+
+
+def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | None) -> Iterator:
+    for run in runs:
+        yield run, execute_run(model, run.scene)
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C reaches the whole process group; the parent alone handles it and stops the workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None
+                  ) -> Iterator:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    finished = False
+    try:
+        futures = {pool.submit(execute_run, model, run.scene): run for run in runs}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+        finished = True
+    finally:
+        if not finished:
+            # Python 3.14 has pool.terminate_workers(); before it, end the workers directly so
+            # an interrupted study stops now rather than after the runs in flight.
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+        pool.shutdown(wait=finished, cancel_futures=True)
+
+
+def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None) -> Iterator:
+    try:
+        from distributed import Client, LocalCluster
+        from distributed import as_completed as dask_completed
+    except ImportError:
+        raise RuntimeError(
+            "the dask executors need the 'dask' extra: pip install 'peen-doe[dask]'") from None
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        futures = {client.submit(execute_run, model, run.scene, pure=False): run
+                   for run in runs}
+        for future in dask_completed(futures):
+            yield futures[future], future.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _executor(executor: str, scheduler: str | None) -> Callable[..., Iterator]:
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+    if executor == "dask" and not scheduler:
+        raise ValueError("executor 'dask' needs a scheduler address (--scheduler tcp://...)")
+    if executor == "dask-local" and scheduler:
+        raise ValueError("executor 'dask-local' starts its own cluster: give no scheduler")
+    return _process_pool if executor == "process" else _dask
+
+
+@dataclass
+class Progress:
+    """A tqdm bar on a terminal; plain lines (tqdm's meter text) in logs; or nothing."""
+
+    total: int
+    done: int
+    mode: str | None = None  # None: a bar when stderr is a terminal, else lines
+    label: str = ""
+    failed: int = 0
+    _bar: Any = field(default=None, repr=False)
+    _start: float = field(default_factory=time.monotonic, repr=False)
+    _last: float = field(default=0.0, repr=False)
+    _initial: int = field(default=0, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.mode is None:
+            self.mode = "bar" if sys.stderr.isatty() else "lines"
+        if self.mode not in PROGRESS:
+            raise ValueError(f"progress must be one of {', '.join(PROGRESS)}, got {self.mode!r}")
+        self._initial = self.done
+        if self.mode == "bar":
+            self._bar = tqdm(total=self.total, initial=self.done, desc=self.label, unit="run",
+                             file=sys.stderr, dynamic_ncols=True)
+
+    def note(self, text: str) -> None:
+        if self.mode == "bar":
+            self._bar.write(text, file=sys.stderr)
+        elif self.mode == "lines":
+            print(text, file=sys.stderr, flush=True)
+
+    def update(self, failed: bool) -> None:
+        self.done += 1
+        self.failed += failed
+        if self.mode == "bar":
+            self._bar.update(1)
+            if self.failed:
+                self._bar.set_postfix(failed=self.failed)
+            return
+        now = time.monotonic()
+        step = max(1, self.total // 20)
+        if self.mode == "lines" and (self.done % step == 0 or now - self._last > 30
+                                     or self.done == self.total):
+            self._last = now
+            elapsed = now - self._start
+            rate = (self.done - self._initial) / elapsed if elapsed > 0 else None
+            meter = tqdm.format_meter(self.done, self.total, elapsed, prefix=self.label,
+                                      unit="run", rate=rate, initial=self._initial, ncols=0)
+            tail = f", {self.failed} failed" if self.failed else ""
+            self.note(meter + tail)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def _default_model() -> Callable:
+    from solver import simulate
+
+    return simulate
+
+
+def run_study(
+    study: Study | str | Path | Mapping,
+    *,
+    workers: int = 2,
+    executor: str = "process",
+    scheduler: str | None = None,
+    out_dir: str | Path = "results",
+    model: Callable | None = None,
+    progress: str | None = None,
+    retry_failed: bool = False,
+) -> xr.Dataset:
+    """Run every run of a study not stored yet, then gather them into ``<out>/<name>/study.nc``.
+
+    ``workers`` processes (1: in this process) or Dask workers; ``executor`` "process",
+    "dask" (with ``scheduler``, a cluster's address) or "dask-local". ``model`` replaces
+    ``solver.simulate`` (then the base scene's figures are skipped). ``progress``: "bar",
+    "lines", "off", or None to choose by whether stderr is a terminal. ``retry_failed`` reruns
+    stored failures.
+    """
+    if not isinstance(study, Study):
+        study = load_study(study)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    execute = _executor(executor, scheduler)
+    if execute is _process_pool and workers == 1:
+        execute = _serial
+    folder = Path(out_dir) / study.name
+    store = RunStore(folder / "runs")
+    custom = model is not None
+    model = model if custom else _default_model()
+    identity = model_identity(model)
+    keys = [run_key(run.scene, identity) for run in study.runs]
+    pending = _pending(study.runs, keys, store, retry_failed)
+    meter = Progress(len(keys), len(keys) - len(pending), progress, study.name)
+    meter.note(f"{study.name}: {len(keys)} runs, {len(keys) - len(pending)} already stored, "
+               f"{len(pending)} to compute ({executor}, {workers} workers) -> {folder}")
+    if not custom:
+        write_base_figures(study, folder / "base", meter.note)
+    try:
+        for run, record in execute(list(pending.values()), model, workers, scheduler):
+            record.update(model=identity, scene=run.scene)
+            store.write(keys[run.index], record)
+            meter.update(record["status"] == "failed")
+    finally:
+        meter.close()
+    records = [store.read(key) for key in keys]
+    ds = build_dataset(study, records, keys)
+    write_dataset(ds, folder)
+    return ds
+
+
+def _pending(runs: Iterable[Run], keys: list[str], store: RunStore, retry_failed: bool
+             ) -> dict[str, Run]:
+    """Runs without a stored record (or with a stored failure, when retrying); one per key."""
+    pending: dict[str, Run] = {}
+    for run, key in zip(runs, keys, strict=True):
+        record = store.read(key)
+        if record is None or (retry_failed and record["status"] == "failed"):
+            pending.setdefault(key, run)
+    return pending
+
+
+def write_base_figures(study: Study, directory: Path, note: Callable[[str], None] = print
+                       ) -> None:
+    """The paper's Figs. 2-5 for the study's base scene, once per base scene; never fails."""
+    scene = study.base_scene(BASE_OUTPUTS)
+    key = run_key(scene, "solver.figures.write_scene_figures")
+    stamp = directory / "scene.json"
+    try:
+        if json.loads(stamp.read_text()).get("key") == key:
+            return
+    except (OSError, ValueError):
+        pass
+    try:
+        from solver import figures, simulate  # figures: a submodule, imported here on purpose
+
+        figures.write_scene_figures(simulate(scene), directory)
+        atomic_write(stamp, json.dumps({"key": key, "scene": scene}, indent=1).encode())
+    except Exception as error:  # figures are a bonus: the study itself must go on
+        note(f"base scene figures skipped: {type(error).__name__}: {error}")
+
+
+def summary(ds: xr.Dataset, wall_time_s: float | None = None, folder: Path | None = None) -> str:
+    """A few lines on a finished study: runs, failures and their messages, time, where."""
+    status = ds["status"].values
+    failed = [i for i, s in enumerate(status) if s == "failed"]
+    counts = {s: int((status == s).sum()) for s in dict.fromkeys(status)}
+    lines = [f"{ds.attrs['name']}: {len(status)} runs ("
+             + ", ".join(f"{n} {s}" for s, n in counts.items()) + ")"]
+    for i in failed[:20]:
+        lines.append(f"  failed run {i} (point {int(ds['point'][i])}, replicate "
+                     f"{int(ds['replicate'][i])}): {ds['message'].values[i]}")
+    if len(failed) > 20:
+        lines.append(f"  ... and {len(failed) - 20} more failures (see runs.csv)")
+    if wall_time_s is not None:
+        lines.append(f"wall time {wall_time_s:.1f} s")
+    if folder is not None:
+        lines.append(f"dataset: {Path(folder) / 'study.nc'} (and runs.csv); "
+                     f"in Python: doe.load({str(folder)!r})")
+    return "\n".join(lines)

@@ -1,0 +1,359 @@
+"""A study is data: a base scene, factors (scene paths and levels or bounds), a design, replicates.
+
+:func:`load_study` reads and checks a study file (or mapping) completely before any run: every
+run's scene is built and validated by the solver's own ``load_scene``, so a level the solver
+rejects, an unknown factor path or a design that cannot take the factors fails up front with a
+:class:`StudyError` naming the field (``study.factors.C_R.levels[0]: ...``).
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from doe.designs import SAMPLING, DesignError, FactorSpace, build_design
+from solver.result import HISTOGRAMS, METRICS
+from solver.scene import SCHEMA, SceneError, load_scene
+
+
+class StudyError(ValueError):
+    """A study that cannot run; the message starts with the field at fault."""
+
+
+STUDY_KEYS = ("name", "base", "factors", "design", "replicates", "seed")
+FACTOR_KEYS = ("path", "levels", "bounds")
+# Scene keys that fix the histograms' bins: runs varying them would not stack into one dataset.
+BIN_KEYS = ("plate.half_width_mm", "outputs.bins", "outputs.velocity_max_m_s",
+            "outputs.height_max_mm")
+# Names the dataset uses for its own coordinates and variables.
+RESERVED = {"run", "point", "replicate", "seed", "status", "message", "key", "sweep",
+            "wall_time_s", "timings"} | set(METRICS) | set(HISTOGRAMS)
+# The unit a scene key carries in its name; the longest matching suffix wins.
+UNIT_SUFFIXES = {"_mm": "mm", "_m_s": "m/s", "_m_s2": "m/s2", "_deg": "deg", "_kg_m3": "kg/m3",
+                 "_kg_min": "kg/min", "_shots_s": "1/s", "_pa_s": "Pa s", "_us": "us", "_s": "s"}
+
+
+@dataclass(frozen=True)
+class Factor:
+    name: str
+    path: str  # dotted scene key, e.g. "shot.diameter_mm"
+    levels: tuple[float, ...] | None
+    bounds: tuple[float, float] | None
+    units: str
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run: a design point's scene with its replicate's seed."""
+
+    index: int  # position in (point, replicate) order
+    point: int
+    replicate: int
+    seed: int
+    values: dict[str, float]  # factor name -> value
+    scene: dict  # the full normalised scene mapping (file units), seed included
+    sweep: str | None = None  # one-at-a-time designs: the factor this point sweeps
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    base: dict  # the base scene as given
+    factors: tuple[Factor, ...]
+    design: str
+    options: dict
+    replicates: int
+    seed: int
+    sha256: str  # of the study file's bytes (of the normalised spec for a mapping)
+    path: str | None  # the study file, if any
+    runs: tuple[Run, ...]
+
+    @property
+    def paths(self) -> dict[str, str]:
+        """Factor name -> scene path."""
+        return {f.name: f.path for f in self.factors}
+
+    @property
+    def points(self) -> int:
+        return len(self.runs) // self.replicates
+
+    @property
+    def spec(self) -> dict:
+        """The normalised study, as JSON-able data."""
+        factors = {}
+        for f in self.factors:
+            entry: dict[str, Any] = {"path": f.path}
+            if f.levels is not None:
+                entry["levels"] = list(f.levels)
+            if f.bounds is not None:
+                entry["bounds"] = list(f.bounds)
+            entry["units"] = f.units
+            factors[f.name] = entry
+        return {
+            "name": self.name,
+            "base": self.base,
+            "factors": factors,
+            "design": {"type": self.design, **self.options},
+            "replicates": self.replicates,
+            "seed": self.seed,
+        }
+
+    def base_scene(self, assignments: Mapping[str, Any] | None = None) -> dict:
+        """The base scene, normalised, with the study seed and any dotted paths set."""
+        return _scene_with(_normalised_base(self.base), {"seed": self.seed, **(assignments or {})})
+
+
+def run_seed(study_seed: int, point: int, replicate: int) -> int:
+    """The run's scene seed, from the study seed and the run's place (numpy SeedSequence).
+
+    Keyed by (point, replicate) rather than the flat run index so that raising the replicates
+    keeps every existing run's seed (and its stored result). 31 bits: netCDF3 stores int32.
+    """
+    sequence = np.random.SeedSequence(study_seed, spawn_key=(point, replicate))
+    return int(sequence.generate_state(1, np.uint32)[0]) >> 1
+
+
+def units_of(path: str) -> str:
+    suffixes = sorted((s for s in UNIT_SUFFIXES if path.endswith(s)), key=len, reverse=True)
+    return UNIT_SUFFIXES[suffixes[0]] if suffixes else "1"
+
+
+def load_study(study: Mapping | str | Path) -> Study:
+    """Read and check a study (YAML path or mapping) and build all its runs' scenes."""
+    raw, sha256, path = _read(study)
+    _check_keys(raw, STUDY_KEYS, "study")
+    name = _name(raw.get("name", Path(path).stem if path else None))
+    base = raw.get("base") or {}
+    if not isinstance(base, Mapping):
+        raise StudyError("study.base: must be a mapping (a scene section)")
+    base = copy.deepcopy(dict(base))
+    if "seed" in base:
+        raise StudyError("study.base.seed: each run's seed comes from study.seed; remove it")
+    try:
+        base_source = _normalised_base(base)
+    except SceneError as error:
+        raise StudyError(f"study.base: {error}") from None
+    design_spec = raw.get("design", {"type": "orthogonal_array"})
+    if not isinstance(design_spec, Mapping) or "type" not in design_spec:
+        raise StudyError("study.design: must be a mapping with a 'type' (e.g. orthogonal_array)")
+    design = design_spec["type"]
+    options = {k: v for k, v in design_spec.items() if k != "type"}
+    replicates = _integer(raw.get("replicates", 1), "study.replicates", low=1)
+    seed = _integer(raw.get("seed", 0), "study.seed", low=0)
+    factors = _factors(raw.get("factors"), design)
+    for factor in factors:
+        _check_factor_values(factor, base_source)
+    spaces = [_space(f, base_source) for f in factors]
+    try:
+        points = build_design(design, spaces, seed, options)
+    except DesignError as error:
+        where = error.field if error.field.startswith("factors") else f"design.{error.field}"
+        raise StudyError(f"study.{where}: {error}") from None
+    values = _rounded(points.values, factors)
+    runs = _runs(values, points.sweep, factors, base_source, replicates, seed)
+    if sha256 is None:
+        spec = {"name": name, "base": base, "factors": raw.get("factors"),
+                "design": dict(design_spec), "replicates": replicates, "seed": seed}
+        sha256 = hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
+    return Study(name, base, tuple(factors), design, options, replicates, seed, sha256, path,
+                 tuple(runs))
+
+
+def _read(study: Mapping | str | Path) -> tuple[dict, str | None, str | None]:
+    if isinstance(study, Mapping):
+        data = study
+        sha256 = path = None
+    else:
+        file = Path(study)
+        if not file.is_file():
+            raise StudyError(f"study file {str(file)!r} does not exist")
+        content = file.read_bytes()
+        try:
+            data = yaml.safe_load(content) or {}
+        except yaml.YAMLError as error:
+            raise StudyError(f"study file {str(file)!r} is not valid YAML: {error}") from None
+        sha256, path = hashlib.sha256(content).hexdigest(), str(file)
+    if isinstance(data, Mapping) and "study" in data:
+        data = data["study"]
+    if not isinstance(data, Mapping):
+        raise StudyError("study: must be a mapping (a 'study:' section)")
+    return dict(data), sha256, path
+
+
+def _check_keys(mapping: Mapping, allowed: tuple[str, ...], field: str) -> None:
+    for key in mapping:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f" (keys: {', '.join(allowed)})"
+            raise StudyError(f"{field}.{key}: unknown key{hint}")
+
+
+def _name(name: Any) -> str:
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
+        raise StudyError(
+            f"study.name: must be a folder name (letters, digits, _ . -), got {name!r}"
+        )
+    return name
+
+
+def _integer(value: Any, field: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise StudyError(f"{field}: must be an integer >= {low}, got {value!r}")
+    return value
+
+
+def _number_list(value: Any, field: str) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple) or not value:
+        raise StudyError(f"{field}: must be a non-empty list of numbers, got {value!r}")
+    for i, item in enumerate(value):
+        ok = isinstance(item, int | float) and not isinstance(item, bool)
+        if not ok or not math.isfinite(item):
+            raise StudyError(f"{field}[{i}]: must be a finite number, got {item!r}")
+    return tuple(float(v) for v in value)
+
+
+def _factors(spec: Any, design: str) -> list[Factor]:
+    if not isinstance(spec, Mapping) or not spec:
+        raise StudyError("study.factors: must map factor names to {path, levels or bounds}")
+    factors = [_factor(str(name), entry, design) for name, entry in spec.items()]
+    seen: dict[str, str] = {}
+    for f in factors:
+        if f.path in seen:
+            raise StudyError(
+                f"study.factors.{f.name}.path: {f.path!r} is already factor {seen[f.path]!r}"
+            )
+        seen[f.path] = f.name
+    return factors
+
+
+def _factor(name: str, entry: Any, design: str) -> Factor:
+    field = f"study.factors.{name}"
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name) or name in RESERVED:
+        raise StudyError(f"{field}: a factor name must be an identifier not used by the "
+                         f"dataset (reserved: run, point, replicate, seed, status, metrics)")
+    if not isinstance(entry, Mapping):
+        raise StudyError(f"{field}: must be a mapping {{path, levels or bounds}}")
+    _check_keys(entry, FACTOR_KEYS, field)
+    path = _factor_path(entry.get("path"), f"{field}.path")
+    levels = entry.get("levels")
+    bounds = entry.get("bounds")
+    if levels is None and bounds is None:
+        raise StudyError(f"{field}: needs levels (or bounds, for sampling designs)")
+    if levels is not None:
+        levels = _number_list(levels, f"{field}.levels")
+        if len(set(levels)) != len(levels):
+            raise StudyError(f"{field}.levels: repeats a level: {list(levels)}")
+    if bounds is not None:
+        bounds = _number_list(bounds, f"{field}.bounds")
+        if len(bounds) != 2 or not bounds[0] < bounds[1]:
+            raise StudyError(f"{field}.bounds: must be [low, high] with low < high, "
+                             f"got {list(bounds)}")
+    elif design in SAMPLING:
+        bounds = (min(levels), max(levels))
+    return Factor(name, path, levels, bounds, units_of(path))
+
+
+def _factor_path(path: Any, field: str) -> str:
+    if not isinstance(path, str) or path not in SCHEMA:
+        close = difflib.get_close_matches(str(path), list(SCHEMA), n=3, cutoff=0.5)
+        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        raise StudyError(f"{field}: unknown scene key {path!r}{hint}")
+    if path == "seed":
+        raise StudyError(f"{field}: the seed is set per run from study.seed, not a factor")
+    if SCHEMA[path].kind not in (int, float) or SCHEMA[path].choices is not None:
+        raise StudyError(f"{field}: scene key {path!r} is not numeric ({SCHEMA[path].describe()})")
+    if path in BIN_KEYS:
+        raise StudyError(f"{field}: {path!r} sets the histogram bins, which all runs must share")
+    return path
+
+
+def _normalised_base(base: dict) -> dict:
+    return load_scene(base).source
+
+
+def _scene_with(source: dict, assignments: Mapping[str, Any]) -> dict:
+    """A copy of a nested scene with dotted paths set."""
+    scene = copy.deepcopy(source)
+    for path, value in assignments.items():
+        *parents, leaf = path.split(".")
+        node = scene
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return scene
+
+
+def _scene_value(source: dict, path: str) -> Any:
+    node: Any = source
+    for key in path.split("."):
+        node = node[key]
+    return node
+
+
+def _check_factor_values(factor: Factor, base: dict) -> None:
+    """Each level (and bound) alone on the base scene must be a scene the solver accepts."""
+    for kind, values in (("levels", factor.levels), ("bounds", factor.bounds)):
+        for i, value in enumerate(values or ()):
+            try:
+                load_scene(_scene_with(base, {factor.path: value}))
+            except SceneError as error:
+                raise StudyError(f"study.factors.{factor.name}.{kind}[{i}]: {error}") from None
+
+
+def _space(factor: Factor, base: dict) -> FactorSpace:
+    value = _scene_value(base, factor.path)
+    bounds = factor.bounds or (min(factor.levels), max(factor.levels))
+    return FactorSpace(factor.name, factor.levels, bounds,
+                       float("nan") if value is None else float(value))
+
+
+def _rounded(values: np.ndarray, factors: list[Factor]) -> np.ndarray:
+    """Integer scene keys (e.g. shots) take whole values, also when a sampler draws them."""
+    values = np.array(values, dtype=float)
+    for j, f in enumerate(factors):
+        if SCHEMA[f.path].kind is int:
+            values[:, j] = np.rint(values[:, j])
+    return values
+
+
+def _runs(
+    values: np.ndarray,
+    sweep: tuple[str, ...] | None,
+    factors: list[Factor],
+    base: dict,
+    replicates: int,
+    seed: int,
+) -> list[Run]:
+    runs = []
+    for point, row in enumerate(values):
+        assignment = {f.name: (int(v) if SCHEMA[f.path].kind is int else float(v))
+                      for f, v in zip(factors, row, strict=True)}
+        scene = _scene_with(base, {f.path: assignment[f.name] for f in factors})
+        try:
+            scene = load_scene(scene).source
+        except SceneError as error:
+            shown = ", ".join(f"{k}={v:g}" for k, v in assignment.items())
+            raise StudyError(f"study.design: point {point} ({shown}): {error}") from None
+        for replicate in range(replicates):
+            run_scene_seed = run_seed(seed, point, replicate)
+            runs.append(Run(
+                index=len(runs),
+                point=point,
+                replicate=replicate,
+                seed=run_scene_seed,
+                values=assignment,
+                scene=_scene_with(scene, {"seed": run_scene_seed}),
+                sweep=None if sweep is None else sweep[point],
+            ))
+    return runs
