@@ -43,6 +43,12 @@ QUANTILE_BINS = 5
 REPLICATE_NOISE = "replicate noise"
 RESIDUAL = "residual"
 
+
+
+class NotApplicable(ValueError):
+    """This analysis does not apply to this study's design or data; the message says why."""
+
+
 # ---------------------------------------------------------------------------------------------
 # What the Dataset says about itself
 
@@ -258,7 +264,9 @@ def effect_ranges(
             "direction": _direction(group), "noise": threshold, "noise_source": source,
             "significant": significant, "verdict": verdict, "units": group["units"].iloc[0],
         })
-    return pd.DataFrame(rows)
+    out = pd.DataFrame(rows)
+    out["significant"] = out["significant"].astype("boolean")  # NA: noise unknown
+    return out
 
 
 def _direction(group: pd.DataFrame) -> str:
@@ -318,14 +326,14 @@ def anova(
     factors = factor_names(ds)
     resolved, reason = interactions_resolved(ds)
     if interactions and not resolved:
-        raise ValueError(f"interactions are not resolved: {reason}")
+        raise NotApplicable(f"interactions are not resolved: {reason}")
     with_pairs = resolved if interactions is None else interactions
     frames = []
     for metric in metrics:
         every = runs(ds, [metric])
         table = every.dropna(subset=[metric])
         if not _is_orthogonal(table.drop_duplicates("point"), factors):
-            raise ValueError(
+            raise NotApplicable(
                 f"{metric}: the {design_type(ds)} design (with {len(every) - len(table)} failed "
                 "runs left out) is not balanced and orthogonal, so variance shares would depend on "
                 "the order of the factors; use Sobol indices or main effects instead")
@@ -385,12 +393,13 @@ def interactions(
 ) -> pd.DataFrame:
     """Cell means of every pair of factors (for interaction plots), where the design resolves them.
 
-    Raises ValueError, saying why, for designs that alias two-factor interactions (orthogonal
-    arrays, low-resolution fractions, random designs). The interval uses the replicate noise.
+    Raises NotApplicable (a ValueError), saying why, for designs that alias two-factor
+    interactions (orthogonal arrays, low-resolution fractions, random designs). The interval uses
+    the replicate noise.
     """
     resolved, reason = interactions_resolved(ds)
     if not resolved:
-        raise ValueError(f"two-factor interactions are not resolved: {reason}")
+        raise NotApplicable(f"two-factor interactions are not resolved: {reason}")
     factors = factor_names(ds)
     rows = []
     for metric in metric_names(ds, metrics):
@@ -478,9 +487,9 @@ def sobol_indices(
             y = y[: n_base * step]
         y = _complete_blocks(y, step)
         if len(y) < 2 * step:
-            raise ValueError(f"{metric}: fewer than 2 complete Sobol base samples")
+            raise NotApplicable(f"{metric}: fewer than 2 complete Sobol base samples")
         if np.ptp(y) == 0:
-            raise ValueError(f"{metric} is constant over the study: it has no Sobol indices")
+            raise NotApplicable(f"{metric} is constant over the study: it has no Sobol indices")
         si = salib_sobol.analyze(problem, y, calc_second_order=second, conf_level=conf_level,
                                  num_resamples=num_resamples, seed=seed)
         frames.append(_sobol_rows(metric, problem["names"], si, second, len(y) // step))
@@ -566,7 +575,7 @@ def morris_indices(
     for metric in metric_names(ds, metrics):
         y = _point_means(ds, metric).to_numpy(float)
         if not np.isfinite(y).all():
-            raise ValueError(f"{metric}: Morris needs every trajectory; some runs failed")
+            raise NotApplicable(f"{metric}: Morris needs every trajectory; some runs failed")
         si = salib_morris.analyze(problem, X, y, num_resamples=num_resamples,
                                   conf_level=conf_level, num_levels=_morris_levels(ds), seed=seed)
         frames.append(pd.DataFrame({

@@ -1,0 +1,98 @@
+"""The report builds from a tiny study and holds every section with embedded figures."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_analysis import full_factorial, make_dataset, sobol_dataset
+
+from doe import report
+
+EDGES = np.linspace(-50.0, 50.0, 11)
+CENTRES = 0.5 * (EDGES[1:] + EDGES[:-1])
+SECTIONS = ["At a glance", "Design and runs", "Base scene", "Main effects", "Variance shares",
+            "Interactions", "Sobol indices", "Morris screening", "Response distributions",
+            "Provenance"]
+# A 1x1 transparent PNG, standing in for the runner's base scene pictures.
+PNG = bytes.fromhex("89504e470d0a1a0a0000000d49484452000000010000000108060000001f15c489"
+                    "0000000d49444154789c6360000002000154a24f5d0000000049454e44ae426082")
+
+
+def jet(row: dict[str, float]) -> dict:
+    """A stand-in for the solver: energy grows with d^3 v^2, collisions with d; H does nothing."""
+    d, v, h = row["d"], row["v_n"], row["H"]
+    spread = 10.0 + 0.05 * h * 0  # H has no effect, as the paper finds for stand-off
+    return {
+        "energy_to_plate_J": 1e-4 * d**3 * v**2,
+        "shot_collisions": 40.0 * d,
+        "plate_impacts": 300.0 + 0.0 * v,
+        "impact_x": 100 * d * np.exp(-0.5 * (CENTRES / spread) ** 2),
+        "collision_vz": v * np.exp(-0.5 * ((CENTRES - v) / 8.0) ** 2),
+    }
+
+
+def tiny_study(tmp_path: Path, failed: tuple[int, ...] = (3,)) -> Path:
+    levels = {"d": [0.5, 1.18, 2.0], "v_n": [17.78, 27.78], "H": [90.0, 150.0]}
+    ds = make_dataset(full_factorial(levels), jet, replicates=2, noise=0.05, failed_runs=failed,
+                      histograms={"impact_x": EDGES, "collision_vz": EDGES})
+    study = tmp_path / "tiny"
+    (study / "base").mkdir(parents=True)
+    (study / "base" / "fig3_trajectories.png").write_bytes(PNG)
+    ds.to_netcdf(study / "study.nc")
+    return study
+
+
+def test_report_holds_every_section_and_embedded_figures(tmp_path):
+    study = tiny_study(tmp_path)
+    out = report.write_report(study)
+    assert out == study / "report.html"
+    page = out.read_text()
+    for title in SECTIONS:
+        assert f"<h2>{title}</h2>" in page, title
+    images = re.findall(r'<img src="data:image/png;base64,', page)
+    assert len(images) >= 5  # base picture, main effects, shares, interactions, distributions
+    assert "boom: synthetic failure" in page  # the failed run's message is shown
+    pngs = {p.name for p in (study / "figures").glob("*.png")}
+    assert {"main_effects.png", "variance_shares.png", "interactions.png",
+            "response_distributions.png"} <= pngs
+    # ranked, computed lead sentence: d leads energy, H is below noise
+    glance = page.split("<h2>At a glance</h2>")[1].split("</section>")[0]
+    assert re.search(r"energy_to_plate_J: d explains \d+%", glance)
+    assert "H below replicate noise" in glance
+
+
+def test_headline_sentences_rank_factors(tmp_path):
+    ds = make_dataset(full_factorial({"d": [0.5, 1.18, 2.0], "v_n": [17.78, 27.78],
+                                      "H": [90.0, 150.0]}), jet, replicates=2, noise=0.05)
+    sentences = report.headline_sentences(ds, ["energy_to_plate_J", "plate_impacts"])
+    assert sentences[0].startswith("energy_to_plate_J: d explains")
+    assert ", then v_n" in sentences[0] and "H below replicate noise" in sentences[0]
+    constant = make_dataset(full_factorial({"d": [0.5, 2.0], "H": [90.0, 150.0]}),
+                            lambda r: {"plate_impacts": 300.0}, replicates=2)
+    assert report.headline_sentences(constant) == [
+        "plate_impacts: no factor stands out; d, H below replicate noise."]
+
+
+def test_sobol_report_shows_indices_and_convergence(tmp_path):
+    ds = sobol_dataset(64, False)
+    study = tmp_path / "sobol"
+    study.mkdir()
+    page = report.write_report(study, ds=ds).read_text()
+    assert "sobol_indices" in page or (study / "figures" / "sobol_indices.png").exists()
+    assert (study / "figures" / "sobol_convergence.png").exists()
+    assert "No base scene pictures" in page
+    assert "Two-factor interactions are not shown" in page
+    glance = page.split("<h2>At a glance</h2>")[1]
+    assert "y: total Sobol index x1" in glance
+
+
+@pytest.mark.parametrize("columns", [["d"]])
+def test_report_of_a_one_factor_study(tmp_path, columns):
+    ds = make_dataset(pd.DataFrame({"d": [0.5, 1.0, 2.0]}), lambda r: {"shot_collisions": r["d"]},
+                      replicates=2, noise=0.1)
+    page = report.write_report(tmp_path / "one", ds=ds).read_text()
+    assert "shot_collisions: d explains" in page
