@@ -79,7 +79,29 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (_add_run,)
+def _add_report(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "report", help="write results/<name>/report.html (figures embedded, PNGs beside it)",
+        description="Analyse a study's dataset (main effects, variance shares, interactions, "
+                    "Sobol or Morris indices) into a self-contained HTML report.")
+    parser.add_argument("study_dir", type=Path, help="the study's results folder, e.g. "
+                        "results/table2 (holding study.nc)")
+    parser.set_defaults(handler=_report)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from doe.report import write_report
+
+    try:
+        path = write_report(args.study_dir)
+    except FileNotFoundError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(f"report: {path} (figures in {path.parent / 'figures'})")
+    return 0
+
+
+SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (_add_run, _add_report)
 
 
 def build_parser() -> argparse.ArgumentParser:
