@@ -1,0 +1,342 @@
+"""The Gaussian impinging jet (solver/flow.py) against independent references.
+
+Lengths in nozzle radii, velocities in W_c. The reference scene: H = 120 mm, D = 9.5 mm.
+"""
+
+import math
+import warnings
+from decimal import Decimal, getcontext
+
+import numba
+import numpy as np
+import pytest
+
+from solver import flow
+
+K_REF = flow.jet_width(120.0 / 4.75)  # 4.537
+K_TABLE2 = (flow.jet_width(60.0 / 7.95), K_REF, flow.jet_width(180.0 / 3.2))  # 1.81 .. 9.31
+
+
+def fd(f, x, h):
+    """Fourth-order central difference: error h^4 f^(5) / 30."""
+    return (f(x - 2 * h) - 8 * f(x - h) + 8 * f(x + h) - f(x + 2 * h)) / (12 * h)
+
+
+# ------------------------------------------------------------------------------ exit profile
+
+
+def test_jet_width_reference_scene():
+    assert flow.jet_width(120.0 / 4.75) == pytest.approx(2.2 * (0.07 * 25.263157894736842 + 0.294))
+    assert K_REF == pytest.approx(4.5373, abs=1e-4)
+    with pytest.raises(ValueError):
+        flow.jet_width(0.0)
+
+
+def test_mean_exit_factor_against_quadrature():
+    # Gauss-Legendre with 60 nodes integrates these entire functions to round-off: 1e-13.
+    u, wq = np.polynomial.legendre.leggauss(60)
+    for k in (*K_TABLE2, 0.5, 30.0):
+        mean_2d = 0.5 * np.sum(wq * np.exp(-(u**2) / k))  # r0 uniform on [-1, 1]
+        rr = 0.5 * (u + 1.0)  # r0 on [0, 1] with density 2 r0 (uniform over the disk)
+        mean_3d = 0.5 * np.sum(wq * 2.0 * rr * np.exp(-(rr**2) / k))
+        assert flow.mean_exit_factor(k, 2) == pytest.approx(mean_2d, abs=1e-13)
+        assert flow.mean_exit_factor(k, 3) == pytest.approx(mean_3d, abs=1e-13)
+    # physics.md's figures for the reference scene, to their three digits (the 3D value is
+    # 0.89747: physics.md rounds it up to 0.898)
+    assert flow.mean_exit_factor(K_REF, 2) == pytest.approx(0.931, abs=5e-4)
+    assert flow.mean_exit_factor(K_REF, 3) == pytest.approx(0.898, abs=6e-4)
+    with pytest.raises(ValueError):
+        flow.mean_exit_factor(K_REF, 1)
+
+
+# ------------------------------------------------------------------------------ the series
+
+
+def exact_scaled_laguerre(m, x):
+    """exp(-x/2) L^1_m(x) for integer x, exactly in integers, then to 40 digits."""
+    fm = math.factorial(m)
+    s, xj, fj = 0, 1, 1
+    for j in range(m + 1):
+        if j:
+            xj *= x
+            fj *= j
+        s += (-1) ** j * math.comb(m + 1, m - j) * xj * (fm // fj)
+    getcontext().prec = 40
+    return float(Decimal(s) / Decimal(fm) * (Decimal(-x) / 2).exp())
+
+
+@pytest.mark.parametrize("x", [30, 300, 1399, 1401, 2250])
+def test_scaled_laguerre_against_exact_arithmetic(x):
+    # x = 1401 and 2250 start below exp(-700) and take the rescaled branch. Tolerance 1e-12
+    # relative: measured 1.5e-13 (the fold's exp(-600) carries 600 eps); values below 1e-100
+    # are dropped by design (they count as zero).
+    terms = 1001
+    p = np.empty((terms, 1))
+    q = np.empty((terms, 1))
+    flow._laguerre_columns(np.array([float(x)]), terms, p, q)
+    for m in (10, 100, 300, 500, 700, 1000):
+        e = exact_scaled_laguerre(m, x)
+        if abs(e) > 1e-100:
+            assert p[m, 0] == pytest.approx(e, rel=1e-12, abs=0.0)
+        else:
+            assert abs(p[m, 0]) <= 1e-100
+
+
+@pytest.mark.parametrize("k", [1.8, K_REF])
+@pytest.mark.parametrize("z", [0.05, 0.1, 0.25])
+def test_smooth_sum_equals_plain_sum(k, z):
+    # Independent of the smooth summation: 200000 plain terms. Their tail is below the first
+    # dropped term, 2 exp(-sqrt(8 N / k) z) <= 2 exp(-29.7) = 3e-13 here, so 1e-11 is the
+    # plain sums' own accuracy with a margin for round-off. r = 45 at k = 1.8 is x = 2250:
+    # the rescaled (underflow) branch.
+    r = np.array([0.0, 0.3, 1.0, 2.0, 3.0, 4.0, 6.0, 10.0, 20.0, 31.0, 45.0])
+    ur, uz = flow.jet_velocity(r, z, k)
+    ur_p, uz_p = flow.jet_velocity(r, z, k, terms=200_000, taper=0.0)
+    np.testing.assert_allclose(ur, ur_p, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(uz, uz_p, rtol=0, atol=1e-11)
+
+
+def test_plain_sums_converge_slowly_near_plate():
+    # physics.md: plain partial sums converge slowly next to the plate; the smooth sum with
+    # DEFAULT_TERMS is the reference here (previous test). Errors fall with terms, and the
+    # plain 2000-term sum is still off by > 1e-4 at z = 0.1 (measured 2.6e-3 on the axis).
+    r = np.linspace(0.0, 10.0, 41)
+    z = 0.1
+    errs = [flow.series_truncation_error(K_REF, r, z, n, taper=0.0) for n in (500, 2000, 8000)]
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[1] > 1e-4
+    assert flow.series_truncation_error(K_REF, r, z, 300) < 1e-12
+
+
+def test_wall_condition_psi_zero_on_plate():
+    # psi(r, 0) = 0: at z = 0 the series only converges in the Abel sense; the smooth sum
+    # gives that value. psi is O(k/2) = O(1) away from the wall; 1e-11 leaves a margin over
+    # the round-off of ~2000 terms (measured 7e-14).
+    r = np.linspace(0.0, 45.0, 451)
+    for k in K_TABLE2:
+        assert np.max(np.abs(flow.stream_function(r, 0.0, k))) < 1e-11
+    # and psi(r, z) -> 0 as z -> 0, linearly (psi ~ z r u_r(r, 0)): the limit is the wall value
+    for zz in (1e-2, 1e-3, 1e-4):
+        psi = flow.stream_function(r, zz, K_REF)
+        assert np.max(np.abs(psi)) < 1.0 * zz * (r.max() + 1.0)
+
+
+def test_axis_psi_zero():
+    z = np.array([0.0, 0.1, 1.0, 10.0])
+    assert np.all(flow.stream_function(0.0, z, K_REF) == 0.0)
+
+
+def test_stagnation_point():
+    # On the axis u_z = -1 - 2 sum (-1)^n exp(-lambda_n z): the smooth sum gives -1 - 2 (-1/2)
+    # = 0 at z = 0 to round-off (tolerance 1e-12); near it u_z ~ -z (inviscid stagnation flow,
+    # measured -0.97 z at z = 0.01), so |u_z| < 2 z.
+    assert abs(flow.jet_velocity(0.0, 0.0, K_REF)[1]) < 1e-12
+    for zz in (1e-2, 1e-3, 1e-4):
+        uz = float(flow.jet_velocity(0.0, zz, K_REF)[1])
+        assert -2.0 * zz < uz < 0.0
+    ur = flow.jet_velocity(0.0, np.array([0.0, 0.5, 5.0]), K_REF)[0]
+    assert np.all(ur == 0.0)
+
+
+@pytest.mark.parametrize("k", K_TABLE2)
+def test_free_jet_far_upstream(k):
+    # Every series term decays at least like exp(-lambda_1 z), lambda_1 = sqrt(8/k), and its
+    # factors are bounded by 2 (u_z) and r lambda_1 e^{-r^2/k} < 1.2 (u_r): so the departure
+    # from the Gaussian free jet u_z = -exp(-r^2/k), u_r = 0 is below 3 exp(-lambda_1 z).
+    r = np.linspace(0.0, 10.0, 101)
+    for z in (10.0, 20.0, 40.0):
+        ur, uz = flow.jet_velocity(r, z, k)
+        bound = 3.0 * math.exp(-math.sqrt(8.0 / k) * z) + 1e-15
+        assert np.max(np.abs(uz + np.exp(-(r**2) / k))) < bound
+        assert np.max(np.abs(ur)) < bound
+
+
+def points():
+    r = np.array([0.3, 1.0, 2.0, 3.5, 6.0, 12.0, 20.0])
+    z = np.array([0.05, 0.1, 0.3, 1.0, 3.0])
+    return np.meshgrid(r, z)
+
+
+@pytest.mark.parametrize("k", [1.8, K_REF])
+def test_divergence_free(k):
+    # (1/r) d(r u_r)/dr + du_z/dz = 0 by fourth-order differences, h = 1e-3: truncation
+    # h^4 f^(5)/30 with the wall jet's scale >= 0.05 gives < 1e-7, round-off 1e-14/h = 1e-11.
+    r, z = points()
+    h = 1e-3
+    d_rur = fd(lambda rr: rr * flow.jet_velocity(rr, z, k)[0], r, h)
+    d_uz = fd(lambda zz: flow.jet_velocity(r, zz, k)[1], z, h)
+    div = d_rur / r + d_uz
+    scale = np.abs(d_uz) + np.abs(d_rur / r)
+    assert np.max(np.abs(div)) < 1e-6
+    assert np.max(scale) > 0.5  # the test is not vacuous
+
+
+@pytest.mark.parametrize("k", [1.8, K_REF])
+def test_velocities_are_derivatives_of_psi(k):
+    # Independent of the hand-derived velocity formulas (and of the Laguerre identity used for
+    # dL/dx): u_r = psi_z / r, u_z = -psi_r / r by the differences of the previous test (1e-6).
+    r, z = points()
+    h = 1e-3
+    ur, uz = flow.jet_velocity(r, z, k)
+    psi_z = fd(lambda zz: flow.stream_function(r, zz, k), z, h)
+    psi_r = fd(lambda rr: flow.stream_function(rr, z, k), r, h)
+    np.testing.assert_allclose(ur, psi_z / r, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(uz, -psi_r / r, rtol=0, atol=1e-6)
+
+
+def test_wall_jet_peak_reference_scene():
+    # physics.md: the radial wall jet peaks between r = 3 and 5 at about 0.8-0.9 W_c. That holds
+    # close to the plate, for the centres of the finer shots: measured 0.898 at r = 4.08
+    # (z = 0.05) and 0.824 at r = 3.63 (z = 0.1). Higher up it is weaker: 0.793 at r = 3.49
+    # for the reference shot's centre (z = 1.18/9.5 = 0.124), 0.66 at r = 3.0 for z = 0.25. On
+    # the plate itself u_r rises monotonically to 1 (Bernoulli on the wall streamline).
+    r = np.linspace(0.0, 10.0, 1001)
+    for z in (0.05, 0.1):
+        ur = flow.jet_velocity(r, z, K_REF)[0]
+        i = int(np.argmax(ur))
+        assert 3.0 < r[i] < 5.0
+        assert 0.8 < ur[i] < 0.9
+    ur0 = flow.jet_velocity(np.array([5.0, 10.0, 20.0, 40.0]), 0.0, K_REF)[0]
+    assert np.all(np.diff(ur0) > 0.0) and abs(ur0[-1] - 1.0) < 1e-5  # 1 - 1.0e-6 at r = 40
+
+
+def test_no_overflow_or_nan():
+    # r up to 45 and beyond, down to and on the plate, over the Table 2 range of k and
+    # further; beyond the supported range the terms do not suffice, which warns.
+    r = np.concatenate([np.linspace(0.0, 45.0, 181), [60.0, 100.0, 1e3]])
+    z = np.array([0.0, 0.02, 0.03, 0.1, 1.0, 60.0])
+    rr, zz = np.meshgrid(r, z)
+    for k in (0.5, *K_TABLE2, 30.0):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ur, uz = flow.jet_velocity(rr, zz, k)
+            psi = flow.stream_function(rr, zz, k)
+        assert np.all(np.isfinite(ur)) and np.all(np.isfinite(uz)) and np.all(np.isfinite(psi))
+        assert np.max(np.hypot(ur, uz)) <= 1.0 + 1e-9  # inviscid: no air faster than W_c
+
+
+def test_underflow_branch_is_continuous():
+    # exp(-x/2) underflows for x > 1400, where the recurrence switches to a rescaled start;
+    # the field must not notice (1e-12: both branches are exact to ~1e-13).
+    k = 1.8
+    r0 = math.sqrt(1400.0 * k / 2.0)
+    r = np.array([r0 * (1 - 1e-12), r0 * (1 + 1e-12)])
+    for z in (0.0, 0.03):
+        ur, uz = flow.jet_velocity(r, z, k)
+        assert abs(ur[0] - ur[1]) < 1e-12 and abs(uz[0] - uz[1]) < 1e-12
+        assert ur[0] > 0.1  # the wall jet is still there at r = 35: not a trivial zero
+
+
+def test_too_few_terms_warns():
+    with pytest.warns(RuntimeWarning, match="do not converge"):
+        flow.jet_velocity(45.0, 0.1, 1.8, terms=500)
+    with pytest.raises(ValueError):
+        flow.jet_velocity(-1.0, 0.1, K_REF)
+
+
+def test_required_terms():
+    assert flow.required_terms(1.8, 45.0) == flow.DEFAULT_TERMS
+    assert flow.required_terms(K_REF, 100 / 4.75) == flow.MIN_TERMS
+
+
+# ------------------------------------------------------------------------------ the table
+
+
+def reference_table(**kw):
+    return flow.build_flow_table(K_REF, 100 / 4.75, 1.18 / 9.5, 120 / 4.75, **kw)
+
+
+def test_table_matches_series_at_nodes():
+    # The table builder (matrix products over a grid) and jet_velocity (one recurrence per
+    # point) are two implementations of the sum: equal to round-off, 1e-12.
+    t = flow.build_flow_table(1.8, 45.0, 0.03, 7.5, nr=91, nz=33)  # x up to 2250
+    ur, uz = flow.jet_velocity(t.r[None, :], t.z[:, None], t.k, terms=t.terms)
+    np.testing.assert_allclose(t.u_r, ur, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(t.u_z, uz, rtol=0, atol=1e-12)
+
+
+def test_table_layout():
+    t = reference_table()
+    assert t.u_r.shape == t.u_z.shape == (flow.DEFAULT_NZ, flow.DEFAULT_NR)
+    assert t.u_r.flags.c_contiguous and t.u_r.dtype == np.float64 and not t.u_r.flags.writeable
+    np.testing.assert_allclose(t.r, np.linspace(0.0, t.r_max, t.nr), rtol=0, atol=1e-15)
+    assert t.z[0] == t.z_min and t.z[-1] == t.z_max and np.all(np.diff(t.z) > 0)
+    assert np.diff(t.z)[0] < 0.01 < np.diff(t.z)[-1]  # graded towards the plate
+    s = np.linspace(0.0, 1.0, 11)
+    np.testing.assert_allclose(flow.s_of_z(flow.z_of_s(s, 0.1, 25, 6.0), 0.1, 25, 6.0), s,
+                               rtol=0, atol=1e-14)
+    tup = t.arrays()
+    assert tup[0] is t.u_r and tup[1] is t.u_z
+    assert tup[2:] == (t.r_max, t.z_min, t.z_max, t.grading, t.nr, t.nz)
+    assert [type(v) for v in tup[2:]] == [float] * 4 + [int] * 2
+
+
+@numba.njit
+def _probe(table, r, z):
+    out = np.empty((r.shape[0], 2))
+    for p in range(r.shape[0]):
+        out[p, 0], out[p, 1] = flow.interpolate(table, r[p], z[p])
+    return out
+
+
+def test_interpolate_from_numba_exact_at_nodes_and_bilinear():
+    t = reference_table(nr=64, nz=48)
+    rr, zz = np.meshgrid(t.r, t.z)
+    out = _probe(t.arrays(), rr.ravel(), zz.ravel())
+    # at nodes: the table values, up to the round-off of inverting the z map (1e-12)
+    np.testing.assert_allclose(out[:, 0], t.u_r.ravel(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[:, 1], t.u_z.ravel(), rtol=0, atol=1e-12)
+    # bilinear in (r, s): the centre of a cell is the mean of its corners
+    i, j = 17, 5
+    rc = 0.5 * (t.r[i] + t.r[i + 1])
+    zc = float(flow.z_of_s((j + 0.5) / (t.nz - 1), t.z_min, t.z_max, t.grading))
+    u = _probe(t.arrays(), np.array([rc]), np.array([zc]))[0]
+    assert u[0] == pytest.approx(t.u_r[j:j + 2, i:i + 2].mean(), abs=1e-12)
+    assert u[1] == pytest.approx(t.u_z[j:j + 2, i:i + 2].mean(), abs=1e-12)
+
+
+def test_interpolate_clamps():
+    t = reference_table(nr=64, nz=48)
+    tab = t.arrays()
+    assert flow.interpolate(tab, 3.0, 0.0) == flow.interpolate(tab, 3.0, t.z_min)
+    assert flow.interpolate(tab, 3.0, 1e9) == flow.interpolate(tab, 3.0, t.z_max)
+    assert flow.interpolate(tab, 1e9, 0.5) == flow.interpolate(tab, t.r_max, 0.5)
+    assert flow.interpolate(tab, -1.0, 0.5) == flow.interpolate(tab, 0.0, 0.5)
+    ur, uz = flow.interpolate(tab, math.nan, math.nan)  # reads a table corner: memory-safe
+    assert math.isfinite(ur) and math.isfinite(uz)
+
+
+@pytest.mark.parametrize(
+    "name, d, D, H, max_bound, rms_bound",
+    [
+        # Bilinear error on the axis, where the free jet's curvature is 2/k: dr^2 / (4k), with
+        # dr = r_max / 511: 9.6e-5 (reference), 2.7e-4 (D = 6.4, H = 60: the worst Table 2 corner).
+        # Measured max 9.9e-5 / 2.6e-4, rms 1e-5 / 2e-5; bounds 2x that (the sample's max moves).
+        ("reference", 1.18, 9.5, 120.0, 2e-4, 2e-5),
+        ("worst corner", 0.5, 6.4, 60.0, 5e-4, 4e-5),
+        ("lowest z_min", 0.5, 15.9, 60.0, 2e-4, 2e-5),
+    ],
+)
+def test_table_error_at_defaults(name, d, D, H, max_bound, rms_bound):
+    R = D / 2
+    t = flow.build_flow_table(flow.jet_width(H / R), 100 / R, d / D, H / R)
+    e = flow.table_error(t)
+    assert e["max"] < max_bound, (name, e)
+    assert e["rms"] < rms_bound, (name, e)
+    assert e["max_near_plate"] < max_bound, (name, e)
+
+
+def test_table_error_falls_with_resolution():
+    e1 = flow.table_error(reference_table(nr=128, nz=64), samples=1500)
+    e2 = flow.table_error(reference_table(nr=256, nz=128), samples=1500)
+    assert e2["rms"] < 0.4 * e1["rms"]  # second order: 1/4 expected
+
+
+def test_flow_table_for_caches():
+    a = flow.flow_table_for(K_REF, 100 / 4.75, 1.18 / 9.5, 120 / 4.75)
+    b = flow.flow_table_for(K_REF * (1 + 1e-9), 100 / 4.75, 1.18 / 9.5, 120 / 4.75, terms=None)
+    assert a is b
+    c = flow.flow_table_for(K_REF, 100 / 4.75, 1.18 / 9.5, 120 / 4.75, terms=400)
+    assert c is not a and c.terms == 400
+    with pytest.raises(ValueError):
+        a.u_r[0, 0] = 1.0  # shared between runs: read-only
