@@ -36,6 +36,10 @@ from doe.study import Run, Study, load_study
 EXECUTORS = ("process", "dask", "dask-local")
 PROGRESS = ("bar", "lines", "off")
 BASE_OUTPUTS = {"outputs.trajectories": 100, "outputs.events": True}  # what the figures need
+# Means over events a run may not have (no impacts, no collisions): the solver reports NaN, an
+# honest "undefined", not a failure. Any other non-finite metric (or an infinite one) fails a run.
+UNDEFINED_WHEN_EMPTY = frozenset({"first_impact_velocity_m_s", "impact_velocity_m_s",
+                                  "impact_spread_mm", "collision_height_mm"})
 
 
 @dataclass(frozen=True)
@@ -105,7 +109,8 @@ def _record_of(result: Any) -> dict:
         metrics, histograms = result.metrics, result.histograms
         timings, warnings = getattr(result, "timings", {}), getattr(result, "warnings", [])
     metrics = {name: float(value) for name, value in metrics.items()}
-    bad = [name for name, value in metrics.items() if not math.isfinite(value)]
+    bad = [name for name, value in metrics.items() if math.isinf(value)
+           or (math.isnan(value) and name not in UNDEFINED_WHEN_EMPTY)]
     if bad:
         status, message = "failed", f"non-finite metrics: {', '.join(bad)}" + (
             f" ({message})" if message else "")
@@ -354,7 +359,8 @@ def summary(ds: xr.Dataset, wall_time_s: float | None = None, folder: Path | Non
     """A few lines on a finished study: runs, failures and their messages, time, where."""
     status = ds["status"].values
     failed = [i for i, s in enumerate(status) if s == "failed"]
-    counts = {s: int((status == s).sum()) for s in dict.fromkeys(status)}
+    order = dict.fromkeys(["success", "max_time", "failed", *status])
+    counts = {s: int((status == s).sum()) for s in order if (status == s).any()}
     lines = [f"{ds.attrs['name']}: {len(status)} runs ("
              + ", ".join(f"{n} {s}" for s, n in counts.items()) + ")"]
     for i in failed[:20]:
