@@ -77,6 +77,7 @@ SCHEMA: dict[str, Field] = {
     "gravity_m_s2": Field(9.81, float, -1000, 1000,
                           doc="along -z (towards the plate); negative points away from it"),
     "physics.drag": Field(True, bool),
+    "physics.jet": Field(True, bool, doc="false: still air (drag against air at rest)"),
     "physics.gravity": Field(True, bool),
     "physics.added_mass": Field(True, bool),
     "physics.shot_collisions": Field(True, bool),
@@ -206,6 +207,7 @@ class Scene:
     air_viscosity: float
     gravity: tuple[float, float, float]  # m/s2, vector
     drag: bool
+    jet: bool
     added_mass: bool
     shot_collisions: bool
     shot_restitution: float
@@ -318,6 +320,7 @@ def _build(v: dict[str, Any], source: dict) -> Scene:
         air_viscosity=v["air.viscosity_pa_s"],
         gravity=(0.0, 0.0, -g),
         drag=v["physics.drag"] and v["air.density_kg_m3"] > 0,
+        jet=v["physics.jet"],
         added_mass=v["physics.added_mass"],
         shot_collisions=v["physics.shot_collisions"],
         shot_restitution=v["physics.shot_restitution"],

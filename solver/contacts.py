@@ -1,0 +1,118 @@
+"""Contacts: swept time of impact, the impulse updates, and the cell grid for neighbour search.
+
+Shots move on straight lines within a drift (the kernel's kick-drift splitting), so the time of
+impact on the swept path is a root of a quadratic: no shot tunnels through another or through the
+plate, whatever the step or the speed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+NO_HIT = np.inf
+
+
+@nb.njit(cache=True)
+def pair_time_of_impact(dx: float, dy: float, dz: float, ux: float, uy: float, uz: float,
+                        contact: float) -> float:
+    """First s >= 0 with |d + u s| = contact (d: relative position j - i, u: relative velocity).
+
+    Overlapping and approaching pairs collide at once (s = 0); separating pairs never do.
+    """
+    b = dx * ux + dy * uy + dz * uz
+    if b >= 0.0:
+        return NO_HIT
+    c = dx * dx + dy * dy + dz * dz - contact * contact
+    if c <= 0.0:
+        return 0.0
+    a = ux * ux + uy * uy + uz * uz
+    disc = b * b - a * c
+    if disc < 0.0:
+        return NO_HIT
+    return c / (-b + math.sqrt(disc))  # the smaller root, in the cancellation-free form
+
+
+@nb.njit(cache=True)
+def plate_time_of_impact(z: float, vz: float, radius: float) -> float:
+    """First s >= 0 at which a shot centre at height z moving at vz reaches z = radius."""
+    if vz >= 0.0:
+        return NO_HIT
+    gap = z - radius
+    if gap <= 0.0:
+        return 0.0
+    return gap / -vz
+
+
+@nb.njit(cache=True)
+def collide(vel: np.ndarray, i: int, j: int, nx: float, ny: float, nz: float,
+            mass_i: float, mass_j: float, restitution: float) -> None:
+    """Normal impulse between smooth spheres i and j; n is the unit line of centres i -> j.
+
+    Only the normal component of the relative velocity changes (-e times itself); tangential
+    components are untouched. With e = 1 momentum and energy are conserved to round-off.
+    """
+    un = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
+          + (vel[j, 2] - vel[i, 2]) * nz)
+    if un >= 0.0:
+        return
+    impulse = -(1.0 + restitution) * un / (1.0 / mass_i + 1.0 / mass_j)
+    di = impulse / mass_i
+    dj = impulse / mass_j
+    vel[i, 0] -= di * nx
+    vel[i, 1] -= di * ny
+    vel[i, 2] -= di * nz
+    vel[j, 0] += dj * nx
+    vel[j, 1] += dj * ny
+    vel[j, 2] += dj * nz
+
+
+@nb.njit(cache=True)
+def build_cells(pos: np.ndarray, n: int, cell_size: float, max_cells: int):
+    """Counting sort of the first n shots into a dense grid of cubes of side >= cell_size.
+
+    Returns (cell_of, order, start, dims, origin, size): shot i lies in cell cell_of[i]; the shots
+    of cell c are order[start[c]:start[c + 1]]. The side grows when the box would need more
+    than max_cells cells, so memory stays O(n) whatever the spread of the shots.
+    """
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for k in range(3):
+        lo[k] = np.inf
+        hi[k] = -np.inf
+    for i in range(n):
+        for k in range(3):
+            if pos[i, k] < lo[k]:
+                lo[k] = pos[i, k]
+            if pos[i, k] > hi[k]:
+                hi[k] = pos[i, k]
+    size = max(cell_size, 1e-12)
+    dims = np.empty(3, dtype=np.int64)
+    while True:
+        total = 1
+        for k in range(3):
+            dims[k] = int((hi[k] - lo[k]) / size) + 1
+            total *= dims[k]
+        if total <= max_cells:
+            break
+        size *= 1.5
+    cell_of = np.empty(n, dtype=np.int64)
+    start = np.zeros(total + 1, dtype=np.int64)
+    for i in range(n):
+        cx = int((pos[i, 0] - lo[0]) / size)
+        cy = int((pos[i, 1] - lo[1]) / size)
+        cz = int((pos[i, 2] - lo[2]) / size)
+        c = (cx * dims[1] + cy) * dims[2] + cz
+        cell_of[i] = c
+        start[c + 1] += 1
+    for c in range(total):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cell_of[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return cell_of, order, start, dims

@@ -1,0 +1,69 @@
+"""Drag law, gravity and added mass of a shot in air (paper eqs. 1-2, physics.md "Shot motion").
+
+Scalar numba functions: the kernel calls them per shot per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+RE_STOKES = 0.1  # below: C_d = 24/Re
+RE_NEWTON = 1000.0  # above: C_d = 0.445 (Perry and Green)
+RE_TABLE_MAX = 35000.0  # the law's stated range; beyond it the Newton value is kept (and warned)
+CD_NEWTON = 0.445
+
+
+@nb.njit(cache=True)
+def drag_coefficient(reynolds: float) -> float:
+    """C_d(Re) of Perry and Green; Re > 0."""
+    if reynolds < RE_STOKES:
+        return 24.0 / reynolds
+    if reynolds < RE_NEWTON:
+        return 24.0 / reynolds * (1.0 + 0.14 * reynolds**0.7)
+    return CD_NEWTON
+
+
+@nb.njit(cache=True)
+def drag_rate(slip_speed: float, diameter: float, air_density: float, air_viscosity: float,
+              inertia_factor: float, density_ratio: float) -> float:
+    """1/tau [1/s]: dv/dt = (v_f - v) / tau from the drag term of eq. (2).
+
+    Written with C_d * |w| so that it stays finite as the slip speed |w| goes to zero
+    (Stokes: C_d |w| = 24 mu / (rho_f d)).
+    """
+    reynolds = air_density * slip_speed * diameter / air_viscosity
+    stokes = 24.0 * air_viscosity / (air_density * diameter)  # C_d |w| at low Re
+    if reynolds < RE_STOKES:
+        cd_speed = stokes
+    elif reynolds < RE_NEWTON:
+        cd_speed = stokes * (1.0 + 0.14 * reynolds**0.7)
+    else:
+        cd_speed = CD_NEWTON * slip_speed
+    return inertia_factor * 0.75 * density_ratio / diameter * cd_speed
+
+
+def inertia_factor(density_ratio: float, added_mass: bool) -> float:
+    """2/(2 + rho*) with the added-mass force of eq. (1), 1 without it."""
+    return 2.0 / (2.0 + density_ratio) if added_mass else 1.0
+
+
+def effective_gravity(g: tuple[float, float, float], density_ratio: float,
+                      added_mass: bool) -> tuple[float, float, float]:
+    """Weight minus buoyancy, scaled by the inertia factor: the g-term of eq. (2)."""
+    scale = inertia_factor(density_ratio, added_mass) * (1.0 - density_ratio)
+    return (g[0] * scale, g[1] * scale, g[2] * scale)
+
+
+@nb.njit(cache=True)
+def relax_factor(rate: float, h: float) -> float:
+    """phi = (1 - exp(-rate h)) / rate, the exact weight of an exponential (frozen-rate) update.
+
+    v(h) = v + [(v_f - v) rate + g] phi solves dv/dt = (v_f - v) rate + g exactly for constant
+    rate: unconditionally stable for stiff drag (tiny shots), and -> h as rate -> 0.
+    """
+    x = rate * h
+    if x < 1e-8:
+        return h * (1.0 - 0.5 * x)
+    return -math.expm1(-x) / rate

@@ -1,0 +1,389 @@
+"""The time loop: kick (drag, gravity, added mass) and event-driven drift (contacts).
+
+Splitting: each step is a kick of the velocities at fixed positions (exponential drag update, so
+stiff drag stays stable) and a drift on straight lines during which every contact is found on the
+swept path and resolved in time order (event-driven within the step). ``kdk`` is Strang
+splitting, half kick - drift - half kick, with consecutive half kicks merged into one (leapfrog):
+second order at the cost of one air-velocity lookup per shot-step; ``euler`` is kick - drift,
+first order.
+
+Leaving out what a scene does not ask for: ``flow`` (None: still air), ``drag`` (None: no drag),
+``contacts`` (None: no shot-shot collisions), ``hist`` and the logs (None: not recorded) are
+arguments whose None-ness numba sees at compile time, so each branch they guard is pruned from the
+compiled kernel, and each combination is its own cached specialisation.
+
+The kernel is resumable: all of its state lives in arrays, and it returns at a step boundary
+when it needs room for more shots or the next chunk of emitted shots, so memory is bounded by the
+shots in flight, not by the shots in a run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numba as nb
+import numpy as np
+
+from solver import metrics as M
+from solver.contacts import (
+    build_cells,
+    collide,
+    pair_time_of_impact,
+    plate_time_of_impact,
+)
+from solver.drag import drag_rate, relax_factor
+from solver.flow import interpolate
+from solver.queue import pop, push
+
+# kernel return codes
+DONE, TIME_LIMIT, NEED_ROOM, NEED_SHOTS = 0, 1, 2, 3
+
+SPEED_MARGIN = 1.25  # the cell reach assumes no shot speeds up by more than this within a drift
+EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
+
+Params = namedtuple("Params", [
+    "step", "order", "radius", "mass", "half_width", "standoff", "inv_nozzle_radius",
+    "centreline_velocity", "gx", "gy", "gz", "restitution", "rest_speed", "max_time",
+])
+Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
+                           "density_ratio"])
+Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot"])
+State = namedtuple("State", ["pos", "vel", "local_time", "shot", "resting", "impacts", "version",
+                             "owed", "clock"])
+# clock slots: time, steps, active shots, next injection row
+T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
+
+
+def new_state(capacity: int) -> State:
+    return State(
+        pos=np.zeros((capacity, 3)),
+        vel=np.zeros((capacity, 3)),
+        local_time=np.zeros(capacity),
+        shot=np.zeros(capacity, dtype=np.int64),
+        resting=np.zeros(capacity, dtype=np.bool_),
+        impacts=np.zeros(capacity, dtype=np.int64),
+        version=np.zeros(capacity, dtype=np.int64),
+        owed=np.zeros(capacity),
+        clock=np.zeros(4),
+    )
+
+
+def grow_state(state: State, capacity: int) -> State:
+    """A copy of state with room for capacity shots."""
+    bigger = new_state(capacity)
+    n = len(state.shot)
+    for old, new in zip(state, bigger, strict=True):
+        if new is bigger.clock:
+            new[:] = old
+        else:
+            new[:n] = old
+    return bigger
+
+
+@nb.njit(cache=True, inline="always")
+def kick(pos, vel, resting, i, h, p, flow, drag, counters):
+    """Advance shot i's velocity over h at its fixed position: drag, gravity, added mass."""
+    vx = vel[i, 0]
+    vy = vel[i, 1]
+    vz = vel[i, 2]
+    if drag is not None:
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        if flow is not None:
+            x = pos[i, 0]
+            y = pos[i, 1]
+            r = math.sqrt(x * x + y * y)
+            ur, uz = interpolate(flow, r * p.inv_nozzle_radius, pos[i, 2] * p.inv_nozzle_radius)
+            fz = uz * p.centreline_velocity
+            if r > 0.0:
+                scale = ur * p.centreline_velocity / r
+                fx = scale * x
+                fy = scale * y
+        wx = fx - vx
+        wy = fy - vy
+        wz = fz - vz
+        slip = math.sqrt(wx * wx + wy * wy + wz * wz)
+        reynolds = drag.air_density * slip * drag.diameter / drag.air_viscosity
+        if reynolds > counters[M.MAX_REYNOLDS]:
+            counters[M.MAX_REYNOLDS] = reynolds
+        rate = drag_rate(slip, drag.diameter, drag.air_density, drag.air_viscosity,
+                         drag.inertia_factor, drag.density_ratio)
+        if p.order == 2:  # midpoint rate: second order in the slip's change over the kick
+            phi = relax_factor(rate, 0.5 * h)
+            mx = wx - (wx * rate + p.gx) * phi
+            my = wy - (wy * rate + p.gy) * phi
+            mz = wz - (wz * rate + p.gz) * phi
+            rate = drag_rate(math.sqrt(mx * mx + my * my + mz * mz), drag.diameter,
+                             drag.air_density, drag.air_viscosity, drag.inertia_factor,
+                             drag.density_ratio)
+        phi = relax_factor(rate, h)
+        vx += (wx * rate + p.gx) * phi
+        vy += (wy * rate + p.gy) * phi
+        vz += (wz * rate + p.gz) * phi
+    else:
+        vx += p.gx * h
+        vy += p.gy * h
+        vz += p.gz * h
+    if resting[i]:
+        if vz > 0.0:  # the air lifts it off the plate
+            resting[i] = False
+        else:  # the plate's normal force
+            vz = 0.0
+    vel[i, 0] = vx
+    vel[i, 1] = vy
+    vel[i, 2] = vz
+
+
+@nb.njit(cache=True, inline="always")
+def advance(pos, vel, local_time, i, t):
+    """Move shot i on its straight path to time t of the drift (no-op if it is already there)."""
+    dt = t - local_time[i]
+    if dt > 0.0:
+        pos[i, 0] += vel[i, 0] * dt
+        pos[i, 1] += vel[i, 1] * dt
+        pos[i, 2] += vel[i, 2] * dt
+        local_time[i] = t
+
+
+@nb.njit(cache=True, inline="always")
+def schedule(pos, vel, local_time, version, i, h, p, contacts, cell_of, order, start, dims,
+             times, ints, size, later_only):
+    """Queue shot i's next plate contact and its contacts with neighbours within the drift.
+
+    later_only: pair i only with j > i (the initial pass, so each pair is queued once).
+    Returns the (possibly grown) queue arrays. Arrays are passed one by one, not in a tuple:
+    numba reference-counts every array of a tuple argument at each call.
+    """
+    t_plate = local_time[i] + plate_time_of_impact(pos[i, 2], vel[i, 2], p.radius)
+    if t_plate < h:
+        times, ints = push(times, ints, size, t_plate, i, -1, version[i], 0)
+    if contacts is not None:
+        c = cell_of[i]
+        cz = c % dims[2]
+        cy = (c // dims[2]) % dims[1]
+        cx = c // (dims[2] * dims[1])
+        contact = 2.0 * p.radius
+        for ax in range(max(cx - 1, 0), min(cx + 2, dims[0])):
+            for ay in range(max(cy - 1, 0), min(cy + 2, dims[1])):
+                for az in range(max(cz - 1, 0), min(cz + 2, dims[2])):
+                    cell = (ax * dims[1] + ay) * dims[2] + az
+                    for k in range(start[cell], start[cell + 1]):
+                        j = order[k]
+                        if j == i or (later_only and j < i):
+                            continue
+                        t0 = max(local_time[i], local_time[j])  # both extrapolated to t0
+                        ti = t0 - local_time[i]
+                        tj = t0 - local_time[j]
+                        dx = (pos[j, 0] + vel[j, 0] * tj) - (pos[i, 0] + vel[i, 0] * ti)
+                        dy = (pos[j, 1] + vel[j, 1] * tj) - (pos[i, 1] + vel[i, 1] * ti)
+                        dz = (pos[j, 2] + vel[j, 2] * tj) - (pos[i, 2] + vel[i, 2] * ti)
+                        hit = t0 + pair_time_of_impact(
+                            dx, dy, dz, vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1],
+                            vel[j, 2] - vel[i, 2], contact)
+                        if hit < h:
+                            times, ints = push(times, ints, size, hit, i, j, version[i],
+                                               version[j])
+    return times, ints
+
+
+@nb.njit(cache=True)
+def plate_impact(pos, vel, resting, impacts, version, shot, i, t, p, counters, hist, ranges,
+                 impact_log):
+    """Shot i reaches the plate at time t: restitution, or rest below the rebound speed."""
+    pos[i, 2] = p.radius  # on the plate exactly: no centre below d/2 beyond round-off
+    vz = vel[i, 2]
+    first = impacts[i] == 0
+    rebound = -p.restitution * vz
+    rests = rebound < p.rest_speed
+    if rests:  # the rest of the bounce series: all normal energy, counted as one contact
+        transferred = 0.5 * p.mass * vz * vz
+        vel[i, 2] = 0.0
+        resting[i] = True
+    else:
+        transferred = 0.5 * p.mass * vz * vz * (1.0 - p.restitution * p.restitution)
+        vel[i, 2] = rebound
+    M.record_impact(counters, hist, ranges, impact_log, shot[i], t, pos[i, 0], pos[i, 1],
+                    pos[i, 2], vel[i, 0], vel[i, 1], vz, p.mass, transferred, first, rests)
+    impacts[i] += 1
+    version[i] += 1
+
+
+@nb.njit(cache=True)
+def shot_collision(pos, vel, resting, version, shot, i, j, t, p, contacts, counters, hist,
+                   ranges, collision_log):
+    """Shots i and j touch at time t: exchange the normal impulse and book the collision."""
+    dx = pos[j, 0] - pos[i, 0]
+    dy = pos[j, 1] - pos[i, 1]
+    dz = pos[j, 2] - pos[i, 2]
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if dist == 0.0:  # coincident centres: no line of centres, nothing to exchange
+        return
+    vxi, vyi, vzi = vel[i, 0], vel[i, 1], vel[i, 2]
+    vxj, vyj, vzj = vel[j, 0], vel[j, 1], vel[j, 2]
+    collide(vel, i, j, dx / dist, dy / dist, dz / dist, p.mass, p.mass, contacts.restitution)
+    M.record_collision(counters, hist, ranges, collision_log, t,
+                       0.5 * (pos[i, 0] + pos[j, 0]), 0.5 * (pos[i, 1] + pos[j, 1]),
+                       0.5 * (pos[i, 2] + pos[j, 2]), shot[i], shot[j],
+                       vxi, vyi, vzi, vxj, vyj, vzj)
+    for k in (i, j):
+        if vel[k, 2] != 0.0:
+            resting[k] = False
+        version[k] += 1
+
+
+@nb.njit(cache=True)
+def drift(pos, vel, local_time, resting, impacts, version, shot, n, h, t_step, p, contacts,
+          times, ints, size, counters, hist, ranges, impact_log, collision_log):
+    """Move the n shots in flight on straight paths over the step that starts at t_step,
+    resolving every contact in time order. Returns the (possibly grown) queue arrays."""
+    start_time = 0.0
+    no_cells = np.empty(0, np.int64)
+    cell_of, order, start, dims = no_cells, no_cells, no_cells, np.ones(3, np.int64)
+    while True:
+        size[0] = 0
+        speed_max = 0.0
+        for i in range(n):
+            speed_max = max(speed_max, vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
+        bound = SPEED_MARGIN * math.sqrt(speed_max) + 1e-9
+        if contacts is not None:
+            # a pair can only meet within the drift if its centres start closer than this
+            reach = 2.0 * p.radius + 2.0 * bound * (h - start_time)
+            cell_of, order, start, dims = build_cells(pos, n, reach,
+                                                      contacts.max_cells_per_shot * n + 64)
+        for i in range(n):
+            times, ints = schedule(pos, vel, local_time, version, i, h, p, contacts, cell_of,
+                                   order, start, dims, times, ints, size, True)
+        restart = -1.0
+        events = 0
+        while size[0] > 0:
+            t, i, j, vi, vj = pop(times, ints, size)
+            if version[i] != vi or (j >= 0 and version[j] != vj):
+                continue  # stale: one of the shots has had another contact since
+            events += 1
+            if events > EVENTS_PER_SHOT_LIMIT * n:
+                counters[M.EVENT_LIMIT_HITS] += 1.0
+                break
+            advance(pos, vel, local_time, i, t)
+            if j < 0:
+                plate_impact(pos, vel, resting, impacts, version, shot, i, t_step + t, p,
+                             counters, hist, ranges, impact_log)
+                times, ints = schedule(pos, vel, local_time, version, i, h, p, contacts,
+                                       cell_of, order, start, dims, times, ints, size, False)
+            if contacts is not None:  # (a None test, so numba prunes it without contacts)
+                if j >= 0:
+                    advance(pos, vel, local_time, j, t)
+                    shot_collision(pos, vel, resting, version, shot, i, j, t_step + t, p,
+                                   contacts, counters, hist, ranges, collision_log)
+                    for k in (i, j):
+                        times, ints = schedule(pos, vel, local_time, version, k, h, p,
+                                               contacts, cell_of, order, start, dims, times,
+                                               ints, size, False)
+                        if vel[k, 0] ** 2 + vel[k, 1] ** 2 + vel[k, 2] ** 2 > bound * bound:
+                            restart = t  # faster than the cells allow for: re-grid from here
+            if restart >= 0.0:
+                break
+        if restart < 0.0:
+            break
+        for k in range(n):
+            advance(pos, vel, local_time, k, restart)
+        start_time = restart
+    for i in range(n):
+        advance(pos, vel, local_time, i, h)
+        local_time[i] = 0.0
+    return times, ints
+
+
+@nb.njit(cache=True)
+def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, counters, hist,
+        ranges, impact_log, collision_log, trajectory_log, trajectory_shots, trajectory_stride):
+    """Step until every shot has left (DONE), the time limit (TIME_LIMIT), or the kernel needs
+    room (NEED_ROOM) or the next chunk of shots (NEED_SHOTS). Returns (code, queue)."""
+    pos, vel, local_time, shot, resting = s.pos, s.vel, s.local_time, s.shot, s.resting
+    impacts, version, owed, clock = s.impacts, s.version, s.owed, s.clock
+    times, ints, size = queue
+    h = p.step
+    capacity = shot.size
+    half = 0.5 if p.order == 2 else 1.0
+    n_inj = inj_times.size
+    code = DONE
+    while True:
+        t = clock[T]
+        n = int(clock[ACTIVE])
+        nxt = int(clock[NEXT])
+        if n == 0 and nxt < n_inj and inj_times[nxt] >= t + h:  # idle: jump to the next shot
+            t = t + math.floor((inj_times[nxt] - t) / h) * h
+            clock[T] = t
+        while nxt < n_inj and inj_times[nxt] < t + h:  # shots leaving the nozzle this step
+            if n == capacity:
+                break
+            born = max(inj_times[nxt] - t, 0.0)
+            for k in range(3):
+                pos[n, k] = inj_states[nxt, k]
+                vel[n, k] = inj_states[nxt, 3 + k]
+            local_time[n] = born
+            shot[n] = int(counters[M.EMITTED])
+            resting[n] = False
+            impacts[n] = 0
+            version[n] = 0
+            owed[n] = half * (h - born)  # the kick owed for the part of this step it lives
+            kick(pos, vel, resting, n, owed[n], p, flow, drag, counters)
+            if trajectory_log is not None:
+                if shot[n] < trajectory_shots:
+                    trajectory_log.append((float(shot[n]), t + born, pos[n, 0], pos[n, 1],
+                                           pos[n, 2]))
+            counters[M.EMITTED] += 1.0
+            n += 1
+            nxt += 1
+        clock[ACTIVE] = n
+        clock[NEXT] = nxt
+        if n == capacity and nxt < n_inj and inj_times[nxt] < t + h:
+            code = NEED_ROOM
+            break
+        if n == 0:
+            if nxt < n_inj:
+                continue
+            code = NEED_SHOTS if more_shots else DONE
+            break
+        times, ints = drift(pos, vel, local_time, resting, impacts, version, shot, n, h, t, p,
+                            contacts, times, ints, size, counters, hist, ranges, impact_log,
+                            collision_log)
+        t += h
+        clock[T] = t
+        clock[STEP] += 1.0
+        counters[M.STEPS] += 1.0
+        counters[M.SHOT_STEPS] += n
+        stride_step = int(clock[STEP]) % trajectory_stride == 0
+        i = n - 1
+        while i >= 0:  # backwards, so swap-removal never skips a shot
+            gone = math.sqrt(pos[i, 0] ** 2 + pos[i, 1] ** 2) > p.half_width or (
+                pos[i, 2] > p.standoff and vel[i, 2] > 0.0)
+            if trajectory_log is not None:
+                if shot[i] < trajectory_shots and (stride_step or gone):
+                    trajectory_log.append((float(shot[i]), t, pos[i, 0], pos[i, 1], pos[i, 2]))
+            if gone:
+                if impacts[i] == 0:
+                    counters[M.NEVER_REACHED] += 1.0
+                counters[M.LEFT] += 1.0
+                last = n - 1  # swap-remove: the shot in the last slot takes slot i
+                for k in range(3):
+                    pos[i, k] = pos[last, k]
+                    vel[i, k] = vel[last, k]
+                shot[i] = shot[last]
+                resting[i] = resting[last]
+                impacts[i] = impacts[last]
+                version[i] = version[last]
+                owed[i] = owed[last]
+                n -= 1
+            elif p.order == 2:  # the rest of this step's half kick, and the next one's
+                kick(pos, vel, resting, i, owed[i] + 0.5 * h, p, flow, drag, counters)
+                owed[i] = 0.5 * h
+            else:
+                kick(pos, vel, resting, i, h, p, flow, drag, counters)
+            i -= 1
+        clock[ACTIVE] = n
+        if t >= p.max_time:
+            code = TIME_LIMIT
+            break
+    return code, (times, ints, size)

@@ -1,0 +1,159 @@
+"""Streaming counters and histograms of a run; per-event logs only when a scene asks for them.
+
+The kernel adds to fixed-size arrays as events happen, so memory does not grow with the number of
+shots; the logs (numba typed lists of rows) exist only when ``outputs.events`` is on.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from numba import types
+from numba.typed import List
+
+from solver.result import HISTOGRAMS
+
+# counter slots
+PLATE_IMPACTS = 0
+FIRST_IMPACTS = 1
+NEVER_REACHED = 2
+RESTING = 3
+COLLISIONS = 4
+ENERGY = 5
+SUM_FIRST_VZ = 6
+SUM_VZ = 7
+MAX_VZ = 8
+SUM_FIRST_X = 9
+SUM_FIRST_X2 = 10
+SUM_COLLISION_Z = 11
+STEPS = 12
+SHOT_STEPS = 13
+EMITTED = 14
+MAX_REYNOLDS = 15
+OUTSIDE_BINS = 16
+EVENT_LIMIT_HITS = 17
+LEFT = 18
+N_COUNTERS = 19
+
+# histogram rows, in the order of solver.result.HISTOGRAMS
+HIST_NAMES = tuple(HISTOGRAMS)
+IMPACT_X, IMPACT_VELOCITY, IMPACT_ENERGY_X, COLLISION_X, COLLISION_Z, COLLISION_VZ = range(6)
+
+IMPACT_COLUMNS = ("shot", "t", "x", "y", "z", "vx", "vy", "vz", "ke", "energy_transferred",
+                  "first", "resting")
+COLLISION_COLUMNS = ("t", "x", "y", "z", "shot_i", "shot_j", "vx_i", "vy_i", "vz_i",
+                     "vx_j", "vy_j", "vz_j")
+TRAJECTORY_COLUMNS = ("shot", "t", "x", "y", "z")
+
+ROW12 = types.UniTuple(types.float64, 12)
+ROW5 = types.UniTuple(types.float64, 5)
+
+
+def new_log(width: int) -> List:
+    """An empty typed list of rows of the given width (12 or 5)."""
+    return List.empty_list(ROW12 if width == 12 else ROW5)
+
+
+def histogram_ranges(half_width: float, velocity_max: float, height_max: float) -> np.ndarray:
+    """(6, 2) bin range of each histogram, in the histogram's units (mm, m/s)."""
+    w = half_width * 1e3
+    return np.array([
+        [-w, w],  # impact_x, mm
+        [0.0, velocity_max],  # impact_velocity, m/s
+        [-w, w],  # impact_energy_x, mm
+        [-w, w],  # collision_x, mm
+        [0.0, height_max * 1e3],  # collision_z, mm
+        [-velocity_max, velocity_max],  # collision_vz, m/s
+    ])
+
+
+@nb.njit(cache=True)
+def add_to_histogram(hist: np.ndarray, ranges: np.ndarray, row: int, value: float,
+                     weight: float, counters: np.ndarray) -> None:
+    lo = ranges[row, 0]
+    hi = ranges[row, 1]
+    bins = hist.shape[1]
+    position = (value - lo) / (hi - lo) * bins
+    if 0.0 <= position < bins:
+        hist[row, int(position)] += weight
+    else:
+        counters[OUTSIDE_BINS] += 1.0
+
+
+@nb.njit(cache=True)
+def record_impact(counters, hist, ranges, log, shot, t, x, y, z, vx, vy, vz, mass,
+                  transferred, first, resting) -> None:
+    """Book one plate impact; vz is the normal velocity just before it (< 0)."""
+    speed_n = -vz
+    counters[PLATE_IMPACTS] += 1.0
+    counters[ENERGY] += transferred
+    counters[SUM_VZ] += speed_n
+    if speed_n > counters[MAX_VZ]:
+        counters[MAX_VZ] = speed_n
+    if first:
+        counters[FIRST_IMPACTS] += 1.0
+        counters[SUM_FIRST_VZ] += speed_n
+        counters[SUM_FIRST_X] += x
+        counters[SUM_FIRST_X2] += x * x
+    if resting:
+        counters[RESTING] += 1.0
+    if hist is not None:
+        add_to_histogram(hist, ranges, IMPACT_X, x * 1e3, 1.0, counters)
+        add_to_histogram(hist, ranges, IMPACT_VELOCITY, speed_n, 1.0, counters)
+        add_to_histogram(hist, ranges, IMPACT_ENERGY_X, x * 1e3, transferred, counters)
+    if log is not None:
+        ke = 0.5 * mass * (vx * vx + vy * vy + vz * vz)
+        log.append((float(shot), t, x, y, z, vx, vy, vz, ke, transferred,
+                    1.0 if first else 0.0, 1.0 if resting else 0.0))
+
+
+@nb.njit(cache=True)
+def record_collision(counters, hist, ranges, log, t, x, y, z, shot_i, shot_j,
+                     vxi, vyi, vzi, vxj, vyj, vzj) -> None:
+    """Book one shot-shot collision at contact point (x, y, z); velocities just before it."""
+    counters[COLLISIONS] += 1.0
+    counters[SUM_COLLISION_Z] += z
+    if hist is not None:
+        add_to_histogram(hist, ranges, COLLISION_X, x * 1e3, 1.0, counters)
+        add_to_histogram(hist, ranges, COLLISION_Z, z * 1e3, 1.0, counters)
+        add_to_histogram(hist, ranges, COLLISION_VZ, vzi, 1.0, counters)
+        add_to_histogram(hist, ranges, COLLISION_VZ, vzj, 1.0, counters)
+    if log is not None:
+        log.append((t, x, y, z, float(shot_i), float(shot_j), vxi, vyi, vzi, vxj, vyj, vzj))
+
+
+@nb.njit(cache=True)
+def log_to_array(log, width: int) -> np.ndarray:
+    out = np.empty((len(log), width))
+    for r in range(len(log)):
+        row = log[r]
+        for c in range(width):
+            out[r, c] = row[c]
+    return out
+
+
+def summarise(counters: np.ndarray, mass: float) -> dict[str, float]:
+    """The scalar metrics of solver.result.METRICS from the kernel's counters."""
+    c = counters
+    impacts, first = c[PLATE_IMPACTS], c[FIRST_IMPACTS]
+    mean_first_x = c[SUM_FIRST_X] / first if first else np.nan
+    spread = np.sqrt(max(c[SUM_FIRST_X2] / first - mean_first_x**2, 0.0)) if first else np.nan
+    return {
+        "shots": c[EMITTED],
+        "plate_impacts": impacts,
+        "first_impacts": first,
+        "never_reached": c[NEVER_REACHED],
+        "resting_contacts": c[RESTING],
+        "shot_collisions": c[COLLISIONS],
+        "energy_to_plate_J": c[ENERGY],
+        "energy_per_impact_J": c[ENERGY] / impacts if impacts else 0.0,
+        "energy_per_shot_J": c[ENERGY] / c[EMITTED] if c[EMITTED] else 0.0,
+        "first_impact_velocity_m_s": c[SUM_FIRST_VZ] / first if first else np.nan,
+        "impact_velocity_m_s": c[SUM_VZ] / impacts if impacts else np.nan,
+        "impact_velocity_max_m_s": c[MAX_VZ],
+        "impact_spread_mm": spread * 1e3,
+        "collision_height_mm": (c[SUM_COLLISION_Z] / c[COLLISIONS] * 1e3
+                                if c[COLLISIONS] else np.nan),
+        "steps": c[STEPS],
+        "shot_steps": c[SHOT_STEPS],
+    }

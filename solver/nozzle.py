@@ -1,0 +1,102 @@
+"""Shots leaving the nozzle: the paper's four assumptions and the emission rate (physics.md).
+
+Numpy, seeded from the scene. Each random quantity has its own child stream of the scene seed, so
+sampling the shots in chunks of any size gives the same shots as sampling them all at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver.flow import jet_width, mean_exit_factor
+from solver.scene import Scene
+
+
+def emission_rate(scene: Scene) -> float:
+    """Shots per second: the scene's rate, or the mass flow (the planar slab's share in 2D)."""
+    if scene.rate is not None:
+        return scene.rate
+    rate_3d = scene.mass_flow / scene.shot_mass
+    if scene.dimension == 3:
+        return rate_3d
+    return rate_3d * 4.0 * scene.shot_diameter / (math.pi * scene.nozzle_diameter)
+
+
+def jet_parameters(scene: Scene) -> tuple[float, float]:
+    """(k, W_c): the jet's Gaussian width and the centreline velocity that makes the mean exit
+    speed of the shots equal the scene's exit velocity (assumption 3)."""
+    k = jet_width(scene.standoff / scene.nozzle_radius)
+    return k, scene.exit_velocity / mean_exit_factor(k, scene.dimension)
+
+
+@dataclass
+class Nozzle:
+    """Draws shots in emission order; ``sample(count)`` continues where the last call stopped."""
+
+    scene: Scene
+
+    def __post_init__(self) -> None:
+        streams = np.random.SeedSequence(self.scene.seed).spawn(4)
+        self._position, self._azimuth, self._angle, self._jitter = (
+            np.random.default_rng(s) for s in streams
+        )
+        self.k, self.centreline_velocity = jet_parameters(self.scene)
+        self.rate = emission_rate(self.scene)
+        self.emitted = 0
+
+    def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(times (count,), states (count, 6) = x, y, z, vx, vy, vz) of the next count shots."""
+        s = self.scene
+        first = self.emitted
+        count = min(count, s.shots - first)
+        self.emitted += count
+        if s.initial_states is not None:
+            return np.zeros(count), _as_3d(s.initial_states[first:first + count], s.dimension)
+        times = np.arange(first, first + count) / self.rate
+        radius = s.nozzle_radius
+        u = self._position.random(count)
+        if s.dimension == 2:
+            rho = 2.0 * u - 1.0  # signed exit position / R, uniform on the segment
+            radial = np.stack([np.sign(rho), np.zeros(count)], axis=1)
+            tangent = np.stack([np.zeros(count), np.ones(count)], axis=1)
+        else:
+            rho = np.sqrt(u)  # uniform over the disk's area
+            phi = 2.0 * np.pi * self._azimuth.random(count)
+            radial = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+            tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+        spread = np.abs(rho)
+        speed = self.centreline_velocity * np.exp(-rho**2 / self.k)
+        speed *= 1.0 + s.speed_jitter * self._jitter.standard_normal(count)
+        # tilt away from the axis: mean divergence and Gaussian spread both grow with |r0|/R;
+        # in 3D the random part is isotropic about the axis (uniform azimuth), so any planar
+        # section through the axis sees the same Gaussian angle as the 2D model
+        normal = self._angle.standard_normal((count, 2))
+        if s.dimension == 2:
+            normal[:, 1] = 0.0
+        random_tilt = normal[:, :1] * radial + normal[:, 1:] * tangent
+        tilt = (s.divergence_edge * spread)[:, None] * radial
+        tilt += (s.spread_edge * spread)[:, None] * random_tilt
+        theta = np.hypot(tilt[:, 0], tilt[:, 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            direction = np.where(theta[:, None] > 0, tilt / theta[:, None], 0.0)
+        lateral = speed * np.sin(theta)
+        states = np.empty((count, 6))
+        states[:, 0] = rho * radius if s.dimension == 2 else rho * radius * radial[:, 0]
+        states[:, 1] = 0.0 if s.dimension == 2 else rho * radius * radial[:, 1]
+        states[:, 2] = s.standoff
+        states[:, 3] = lateral * direction[:, 0]
+        states[:, 4] = lateral * direction[:, 1]
+        states[:, 5] = -speed * np.cos(theta)
+        return times, states
+
+
+def _as_3d(rows: np.ndarray, dimension: int) -> np.ndarray:
+    """Scene rows ([x, z, vx, vz] in 2D) as (n, 6) x, y, z, vx, vy, vz."""
+    if dimension == 3:
+        return np.array(rows, dtype=np.float64)
+    out = np.zeros((len(rows), 6))
+    out[:, [0, 2, 3, 5]] = rows
+    return out

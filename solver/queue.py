@@ -1,0 +1,76 @@
+"""A binary min-heap of contact events for the event-driven drift (numba, plain arrays).
+
+An event is (time, i, j, version_i, version_j); j = -1 is the plate. Events go stale when a shot
+takes part in another contact first: each shot carries a version number, bumped at every contact,
+and a popped event whose versions no longer match is skipped (the classic event-driven MD lazy
+deletion), so nothing is ever searched for and removed.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+def new_queue(capacity: int):
+    """(times, ints [i, j, version_i, version_j], size) with room for capacity events."""
+    return np.empty(capacity), np.empty((capacity, 4), dtype=np.int64), np.zeros(1, np.int64)
+
+
+@nb.njit(cache=True)
+def grow(times: np.ndarray, ints: np.ndarray):
+    bigger_t = np.empty(2 * times.size)
+    bigger_i = np.empty((2 * times.size, 4), dtype=np.int64)
+    bigger_t[: times.size] = times
+    bigger_i[: times.size] = ints
+    return bigger_t, bigger_i
+
+
+@nb.njit(cache=True)
+def push(times, ints, size, t, i, j, vi, vj):
+    """Insert an event; returns the (possibly grown) arrays."""
+    n = size[0]
+    if n == times.size:
+        times, ints = grow(times, ints)
+    k = n
+    while k > 0:  # sift up
+        parent = (k - 1) >> 1
+        if times[parent] <= t:
+            break
+        times[k] = times[parent]
+        ints[k] = ints[parent]
+        k = parent
+    times[k] = t
+    ints[k, 0] = i
+    ints[k, 1] = j
+    ints[k, 2] = vi
+    ints[k, 3] = vj
+    size[0] = n + 1
+    return times, ints
+
+
+@nb.njit(cache=True)
+def pop(times, ints, size):
+    """Remove the earliest event; returns (t, i, j, version_i, version_j)."""
+    t = times[0]
+    i, j, vi, vj = ints[0, 0], ints[0, 1], ints[0, 2], ints[0, 3]
+    n = size[0] - 1
+    size[0] = n
+    if n > 0:
+        last_t = times[n]
+        last = ints[n].copy()
+        k = 0
+        while True:  # sift down
+            child = 2 * k + 1
+            if child >= n:
+                break
+            if child + 1 < n and times[child + 1] < times[child]:
+                child += 1
+            if times[child] >= last_t:
+                break
+            times[k] = times[child]
+            ints[k] = ints[child]
+            k = child
+        times[k] = last_t
+        ints[k] = last
+    return t, i, j, vi, vj

@@ -1,0 +1,149 @@
+"""``simulate(scene)``: the one entry point of the solver."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from solver import kernel as K
+from solver import metrics as M
+from solver.drag import RE_TABLE_MAX, effective_gravity, inertia_factor
+from solver.flow import flow_table_for
+from solver.nozzle import Nozzle
+from solver.queue import new_queue
+from solver.result import HISTOGRAMS, Histogram, SimulationResult
+from solver.scene import Scene, load_scene
+
+CHUNK_SHOTS = 65536  # shots sampled per chunk: bounds memory whatever the shots per run
+MAX_CELLS_PER_SHOT = 8
+DEFAULT_TIME_MARGIN = 2.0  # s beyond the last emission before a run is cut (status max_time)
+
+
+def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
+    """Simulate one scene (a mapping, a YAML path, or a Scene) and report what reached the plate.
+
+    Bad scenes raise :class:`solver.scene.SceneError` before any work. The result's ``status`` is
+    ``"success"`` when every shot left the scene, ``"max_time"`` when the time limit came first.
+    """
+    clock_start = time.perf_counter()
+    sc = load_scene(scene)
+    nozzle = Nozzle(sc)
+    flow = None
+    if sc.drag and sc.jet:
+        flow = flow_table_for(nozzle.k, sc.half_width / sc.nozzle_radius,
+                              0.5 * sc.shot_diameter / sc.nozzle_radius,
+                              sc.standoff / sc.nozzle_radius, terms=sc.flow_terms).arrays()
+    drag = None
+    if sc.drag:
+        drag = K.Drag(sc.shot_diameter, sc.air_density, sc.air_viscosity,
+                      inertia_factor(sc.density_ratio, sc.added_mass), sc.density_ratio)
+    contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT) if sc.shot_collisions else None
+    params = _params(sc, nozzle)
+    counters = np.zeros(M.N_COUNTERS)
+    hist = np.zeros((len(HISTOGRAMS), sc.bins)) if sc.histograms else None
+    ranges = M.histogram_ranges(sc.half_width, sc.velocity_max, sc.height_max)
+    impact_log = M.new_log(12) if sc.events else None
+    collision_log = M.new_log(12) if sc.events and sc.shot_collisions else None
+    trajectory_log = M.new_log(5) if sc.trajectories > 0 else None
+
+    times, states = nozzle.sample(CHUNK_SHOTS)
+    state = K.new_state(min(sc.shots, 1024))
+    queue = new_queue(1024)
+    setup_done = time.perf_counter()
+    while True:
+        code, queue = K.run(state, times, states, nozzle.emitted < sc.shots, params, flow, drag,
+                            contacts, queue, counters, hist, ranges, impact_log, collision_log,
+                            trajectory_log, sc.trajectories, sc.trajectory_stride)
+        if code == K.NEED_ROOM:
+            state = K.grow_state(state, 2 * len(state.shot))
+        elif code == K.NEED_SHOTS:
+            times, states = nozzle.sample(CHUNK_SHOTS)
+            state.clock[K.NEXT] = 0
+        else:
+            break
+    kernel_done = time.perf_counter()
+
+    metrics = M.summarise(counters, sc.shot_mass)
+    metrics["simulated_time_s"] = float(state.clock[K.T])
+    result = SimulationResult(
+        status="success" if code == K.DONE else "max_time",
+        message=("every shot left the scene" if code == K.DONE else
+                 f"stopped at the time limit, {params.max_time:g} s, with "
+                 f"{int(state.clock[K.ACTIVE])} shots still in flight"),
+        scene=sc,
+        metrics=metrics,
+        histograms=_histograms(hist, ranges),
+        impacts=_table(impact_log, M.IMPACT_COLUMNS, sc.dimension, drop=("z",)),
+        collisions=_table(collision_log, M.COLLISION_COLUMNS, sc.dimension),
+        trajectories=_table(trajectory_log, M.TRAJECTORY_COLUMNS, sc.dimension),
+        warnings=_warnings(sc, counters, code),
+    )
+    result.timings = {
+        "setup": setup_done - clock_start,
+        "kernel": kernel_done - setup_done,
+        "total": time.perf_counter() - clock_start,
+    }
+    return result
+
+
+def _params(sc: Scene, nozzle: Nozzle) -> K.Params:
+    gx, gy, gz = effective_gravity(sc.gravity, sc.density_ratio, sc.added_mass)
+    emission_end = 0.0 if sc.initial_states is not None else sc.shots / nozzle.rate
+    return K.Params(
+        step=sc.step,
+        order=2 if sc.integrator == "kdk" else 1,
+        radius=0.5 * sc.shot_diameter,
+        mass=sc.shot_mass,
+        half_width=sc.half_width,
+        standoff=sc.standoff,
+        inv_nozzle_radius=1.0 / sc.nozzle_radius,
+        centreline_velocity=nozzle.centreline_velocity,
+        gx=gx, gy=gy, gz=gz,
+        restitution=sc.restitution,
+        rest_speed=sc.rest_speed,
+        max_time=sc.max_time if sc.max_time is not None else emission_end + DEFAULT_TIME_MARGIN,
+    )
+
+
+def _histograms(hist: np.ndarray | None, ranges: np.ndarray) -> dict[str, Histogram]:
+    if hist is None:
+        return {}
+    out = {}
+    for row, (name, (quantity, units, weight)) in enumerate(HISTOGRAMS.items()):
+        edges = np.linspace(ranges[row, 0], ranges[row, 1], hist.shape[1] + 1)
+        out[name] = Histogram(name, edges, hist[row].copy(), quantity, units, weight)
+    return out
+
+
+def _table(log, columns: tuple[str, ...], dimension: int, drop: tuple[str, ...] = ()):
+    if log is None:
+        return None
+    frame = pd.DataFrame(M.log_to_array(log, len(columns)), columns=list(columns))
+    for name in ("shot", "shot_i", "shot_j"):
+        if name in frame:
+            frame[name] = frame[name].astype(np.int64)
+    for name in ("first", "resting"):
+        if name in frame:
+            frame[name] = frame[name].astype(bool)
+    planar = [c for c in frame.columns if dimension == 2 and c.startswith(("y", "vy"))]
+    return frame.drop(columns=planar + list(drop))
+
+
+def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
+    out = []
+    if counters[M.MAX_REYNOLDS] > RE_TABLE_MAX:
+        out.append(f"particle Reynolds number reached {counters[M.MAX_REYNOLDS]:.3g}, beyond the "
+                   f"drag law's range (35000): C_d = 0.445 (Newton regime) was kept")
+    if counters[M.OUTSIDE_BINS]:
+        out.append(f"{counters[M.OUTSIDE_BINS]:.0f} histogram entries fell outside the bin ranges "
+                   f"(outputs.velocity_max_m_s, outputs.height_max_mm, plate width)")
+    if counters[M.EVENT_LIMIT_HITS]:
+        out.append("a contact cluster exceeded the events-per-step limit (inelastic collapse?); "
+                   "its remaining contacts in that step were skipped")
+    if code == K.TIME_LIMIT:
+        out.append("the run hit its time limit (solver.max_time_s) before every shot left")
+    return out
