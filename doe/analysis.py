@@ -40,6 +40,7 @@ HEADLINE_METRICS = (
 # quantile bins for main effects and response distributions.
 MAX_LEVELS = 9
 QUANTILE_BINS = 5
+SWEEP = "sweep"  # one-at-a-time designs: the factor each point sweeps
 REPLICATE_NOISE = "replicate noise"
 RESIDUAL = "residual"
 
@@ -95,6 +96,7 @@ def runs(ds: xr.Dataset, metrics: list[str] | None = None) -> pd.DataFrame:
     """One row per run: point, replicate, factors, status, and the metrics (NaN where failed)."""
     metrics = metric_names(ds, metrics)
     columns = ["point", "replicate", *factor_names(ds), "status"]
+    columns += [SWEEP] if SWEEP in ds.coords else []
     table = pd.DataFrame({c: ds[c].values for c in columns + metrics})
     return table.sort_values(["point", "replicate"], kind="stable").reset_index(drop=True)
 
@@ -180,6 +182,8 @@ def _point_table(table: pd.DataFrame, metric: str, factors: list[str]) -> pd.Dat
     """One row per design point that has a result: its levels, mean over replicates, and count."""
     grouped = table.groupby("point")
     points = grouped[factors].first().apply(_level_column)
+    if SWEEP in table:
+        points[SWEEP] = grouped[SWEEP].first()
     return points.assign(mean=grouped[metric].mean(), n=grouped[metric].count())
 
 
@@ -191,9 +195,11 @@ def main_effects(
     A level mean averages the design points at that level (each point the mean of its
     replicates), so a failed replicate does not unbalance the design. In an orthogonal design the
     other factors cancel out of a level mean and only replicate noise blurs it: ``noise`` is its
-    standard error. In other designs (random, one-at-a-time) the other factors blur it too, and the
-    scatter of the runs within the level stands in (``noise_source`` "within level"). Continuous
-    factors are grouped into quantile bins, each labelled by its mean value (``binned``).
+    standard error. In a one-at-a-time design a factor's levels are read off its own sweep (the
+    others at the base scene), so again only replicate noise blurs them. In other designs (random)
+    the other factors blur a level mean too, and the scatter of the runs within the level stands
+    in (``noise_source`` "within level"). Continuous factors are grouped into quantile bins, each
+    labelled by its mean value (``binned``).
     """
     factors = factor_names(ds)
     rows = []
@@ -205,14 +211,15 @@ def main_effects(
         binned[factors] = points.loc[table["point"], factors].to_numpy()
         sigma, df, source = noise_estimate(binned, metric, factors)
         for factor in factors:
-            by_level = points.groupby(factor)
+            own = points[points[SWEEP] == factor] if SWEEP in points else points
+            by_level = own.groupby(factor)
             stats_ = pd.DataFrame({
                 "mean": by_level["mean"].mean(), "n": by_level["n"].sum(),
                 # var of a mean of point means: sigma^2 sum(1/n_p) / P^2
                 "se": sigma * np.sqrt(by_level["n"].agg(lambda n: (1 / n).sum() / len(n) ** 2)),
             })
             level_df, level_source = df, source
-            if not orthogonal:
+            if not orthogonal and SWEEP not in points:
                 levels = points.loc[table["point"], factor].to_numpy()
                 within = table[metric].groupby(levels).var(ddof=1).mul(stats_["n"] - 1).sum()
                 level_df, level_source = int(len(table) - len(stats_)), "within level"
@@ -596,16 +603,18 @@ def histogram_names(ds: xr.Dataset) -> list[str]:
 def response_distributions(ds: xr.Dataset, histogram: str) -> pd.DataFrame:
     """A histogram averaged over the runs at each level of each factor, one row per bin.
 
-    Columns: factor, level, bin (centre), value (mean count or weight per run), n (runs).
+    Columns: factor, level, bin (centre), value (mean count or weight per run), n (runs). In a
+    one-at-a-time design each factor's levels come from its own sweep.
     """
     hist = ds[histogram]
     ok = np.isfinite(hist.values).all(axis=1)
     centres = ds[f"{histogram}_bin"].values
     frames = []
     for factor in factor_names(ds):
-        levels = _level_column(pd.Series(ds[factor].values))
-        for level in np.unique(levels[ok]):
-            pick = ok & (levels.to_numpy() == level)
+        levels = _level_column(pd.Series(ds[factor].values)).to_numpy()
+        own = ok & (ds[SWEEP].values == factor) if SWEEP in ds.coords else ok
+        for level in np.unique(levels[own]):
+            pick = own & (levels == level)
             frames.append(pd.DataFrame({
                 "factor": factor, "level": float(level), "bin": centres,
                 "value": hist.values[pick].mean(axis=0), "n": int(pick.sum()),

@@ -307,3 +307,98 @@ def test_morris_recovers_linear_effects_and_flags_the_interaction():
     assert mi.loc[("y", "c"), "mu_star"] == pytest.approx(0.0, abs=1e-9)
     assert mi.loc[("y", "a"), "sigma"] == pytest.approx(0.0, abs=1e-9)
     assert mi.loc[("w", "a"), "sigma"] > 0.5 and mi.loc[("w", "c"), "sigma"] > 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# Through the whole doe pipeline (study, design, run, gather, load, analyse), a function in place
+# of the solver
+
+TABLE2_FACTORS = {
+    "d": {"path": "shot.diameter_mm", "levels": [0.5, 0.85, 1.18, 2, 3.35]},
+    "D": {"path": "nozzle.diameter_mm", "levels": [6.4, 7.9, 9.5, 12.7, 15.9]},
+    "H": {"path": "nozzle.standoff_mm", "levels": [60, 90, 120, 150, 180]},
+    "C_R": {"path": "plate.restitution", "levels": [0.1, 0.3, 0.5, 0.7, 0.9]},
+    "v_n": {"path": "nozzle.exit_velocity_m_s", "levels": [7.78, 17.78, 27.78, 37.78, 47.78]},
+}
+TABLE2_EFFECTS = {"d": lambda d: 2.0 * d**2, "D": lambda D: 0.0 * D, "H": lambda H: 0.0 * H,
+                  "C_R": lambda c: -3.0 * c, "v_n": lambda v: 0.05 * v}
+
+
+def table2_additive(d: float, D: float, H: float, C_R: float, v_n: float) -> dict[str, float]:
+    """Known main effects on the paper's factors; D and H do nothing."""
+    values = {"d": d, "D": D, "H": H, "C_R": C_R, "v_n": v_n}
+    return {"energy_to_plate_J": sum(f(values[k]) for k, f in TABLE2_EFFECTS.items())}
+
+
+class NoisyTable2:
+    """scene -> metrics: ``table2_additive`` plus Gaussian noise seeded by the run's scene seed."""
+
+    identity = "tests.test_analysis:NoisyTable2"
+
+    def __call__(self, scene: dict) -> dict[str, float]:
+        rng = np.random.default_rng(scene["seed"])
+        y = table2_additive(scene["shot"]["diameter_mm"], scene["nozzle"]["diameter_mm"],
+                            scene["nozzle"]["standoff_mm"], scene["plate"]["restitution"],
+                            scene["nozzle"]["exit_velocity_m_s"])
+        return {k: v + 0.2 * rng.standard_normal() for k, v in y.items()}
+
+
+def run_pipeline(tmp_path, factors: dict, design: dict, replicates: int, model,
+                 seed: int = 12) -> xr.Dataset:
+    import doe
+
+    spec = {"name": "pipeline", "base": {"dimension": 2, "shots": 5}, "factors": factors,
+            "design": design, "replicates": replicates, "seed": seed}
+    study = doe.load_study(spec)
+    model = model if callable(model) else doe.FunctionModel(model[0], study.paths)
+    doe.run_study(study, workers=1, out_dir=tmp_path, model=model, progress="off")
+    return doe.load(tmp_path / "pipeline")
+
+
+def test_pipeline_recovers_known_main_effects_exactly(tmp_path):
+    ds = run_pipeline(tmp_path, TABLE2_FACTORS, {"type": "orthogonal_array"}, 1,
+                      (table2_additive,))
+    effects = analysis.main_effects(ds, "energy_to_plate_J").set_index(["factor", "level"])
+    levels = {f: spec["levels"] for f, spec in TABLE2_FACTORS.items()}
+    grand = sum(np.mean([f(v) for v in levels[k]]) for k, f in TABLE2_EFFECTS.items())
+    for factor, f in TABLE2_EFFECTS.items():
+        others = grand - np.mean([f(v) for v in levels[factor]])
+        for level in levels[factor]:
+            assert effects.loc[(factor, level), "mean"] == pytest.approx(f(level) + others)
+    shares = analysis.anova(ds, "energy_to_plate_J").set_index("source")["share"]
+    assert shares[["D", "H"]].to_numpy() == pytest.approx(0.0, abs=1e-12)
+    assert shares["d"] > shares["C_R"] > 0
+
+
+def test_pipeline_with_noise_ranks_factors_and_flags_the_idle_ones(tmp_path):
+    ds = run_pipeline(tmp_path, TABLE2_FACTORS, {"type": "orthogonal_array"}, 3, NoisyTable2())
+    ranges = analysis.effect_ranges(ds, "energy_to_plate_J").set_index("factor")
+    assert ranges.loc[["d", "C_R", "v_n"], "significant"].all()
+    assert ranges.loc["d", "direction"] == "increasing"
+    assert ranges.loc["C_R", "direction"] == "decreasing"
+    assert ranges.loc["d", "range"] == pytest.approx(2.0 * (3.35**2 - 0.5**2), rel=0.05)
+    # At 95 % an idle factor is flagged by chance one time in twenty (the rate is checked above,
+    # test_effects_smaller_than_replicate_noise_say_so_at_the_nominal_rate); seed 12 draws none.
+    assert not ranges.loc[["D", "H"], "significant"].any()
+    assert set(ranges.loc[["D", "H"], "verdict"]) == {"smaller than replicate noise"}
+
+
+def ishigami_on_scene(d: float, H: float, C_R: float) -> dict[str, float]:
+    """Ishigami on three scene factors mapped affinely onto [-pi, pi] (indices are unchanged)."""
+    def to_pi(x, lo, hi):
+        return -np.pi + 2 * np.pi * (x - lo) / (hi - lo)
+    return ishigami({"x1": to_pi(d, 0.5, 3.35), "x2": to_pi(H, 60, 180),
+                     "x3": to_pi(C_R, 0.1, 0.9)})
+
+
+def test_pipeline_sobol_study_recovers_ishigami(tmp_path):
+    factors = {"d": {"path": "shot.diameter_mm", "bounds": [0.5, 3.35]},
+               "H": {"path": "nozzle.standoff_mm", "bounds": [60, 180]},
+               "C_R": {"path": "plate.restitution", "bounds": [0.1, 0.9]}}
+    ds = run_pipeline(tmp_path, factors, {"type": "sobol", "N": 512, "calc_second_order": False},
+                      1, (ishigami_on_scene,))
+    si = analysis.sobol_indices(ds, "y", seed=7).set_index(["index", "factor"])
+    for index, truth in (("S1", ISHIGAMI_S1), ("ST", ISHIGAMI_ST)):
+        for factor, x in zip(("d", "H", "C_R"), ("x1", "x2", "x3"), strict=True):
+            row = si.loc[(index, factor)]
+            assert row["ci_low"] <= truth[x] <= row["ci_high"], (index, factor, row["estimate"])

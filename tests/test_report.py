@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from test_analysis import full_factorial, make_dataset, sobol_dataset
 
-from doe import report
+from doe import cli, report
+from solver.result import Histogram
 
 EDGES = np.linspace(-50.0, 50.0, 11)
 CENTRES = 0.5 * (EDGES[1:] + EDGES[:-1])
@@ -96,3 +99,50 @@ def test_report_of_a_one_factor_study(tmp_path, columns):
                       replicates=2, noise=0.1)
     page = report.write_report(tmp_path / "one", ds=ds).read_text()
     assert "shot_collisions: d explains" in page
+
+
+# ---------------------------------------------------------------------------------------------
+# Through the pipeline and the command line, a function with histograms in place of the solver
+
+
+def jet_model(scene: dict) -> SimpleNamespace:
+    """scene -> a result like solver.simulate's (status, metrics, histograms, timings)."""
+    row = {"d": scene["shot"]["diameter_mm"], "v_n": scene["nozzle"]["exit_velocity_m_s"],
+           "H": scene["nozzle"]["standoff_mm"]}
+    out = jet(row)
+    noise = np.random.default_rng(scene["seed"]).normal(0.0, 0.01)
+    histograms = {name: Histogram(name, EDGES, out.pop(name), name, "mm", "impacts")
+                  for name in ("impact_x", "collision_vz")}
+    return SimpleNamespace(status="success", message="", metrics={k: v * (1 + noise)
+                                                                  for k, v in out.items()},
+                           histograms=histograms, timings={"total": 0.01}, warnings=[])
+
+
+def test_run_command_writes_the_report_and_report_rewrites_it(tmp_path, capsys):
+    study = {"name": "cli_tiny", "base": {"dimension": 2, "shots": 5},
+             "factors": {"d": {"path": "shot.diameter_mm", "levels": [0.5, 1.18, 2.0]},
+                         "v_n": {"path": "nozzle.exit_velocity_m_s", "levels": [17.78, 27.78]},
+                         "H": {"path": "nozzle.standoff_mm", "levels": [90, 150]}},
+             "design": {"type": "full_factorial"}, "replicates": 2, "seed": 3}
+    path = tmp_path / "cli_tiny.yaml"
+    path.write_text(yaml.safe_dump({"study": study}))
+    out = tmp_path / "results"
+    assert cli.main(["run", str(path), "--workers", "1", "--out", str(out), "--progress", "off",
+                     "--model", "test_report:jet_model"]) == 0
+    html_path = out / "cli_tiny" / "report.html"
+    first = html_path.read_text()
+    assert "energy_to_plate_J: d explains" in first
+    assert "H below replicate noise" in first
+    html_path.unlink()
+    assert cli.main(["report", str(out / "cli_tiny")]) == 0
+    assert "report:" in capsys.readouterr().out
+    page = html_path.read_text()
+    for title in SECTIONS:
+        assert f"<h2>{title}</h2>" in page, title
+    assert "collision_vz by d" in page or (out / "cli_tiny" / "figures" /
+                                           "response_distributions.png").exists()
+
+
+def test_report_command_names_a_missing_study(tmp_path, capsys):
+    assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert "no study dataset" in capsys.readouterr().err
