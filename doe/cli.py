@@ -74,7 +74,7 @@ def _run(args: argparse.Namespace) -> int:
         except ImportError:
             pass
         else:
-            write_report(folder)
+            print(f"report: {write_report(folder, ds)}")
     print(summary(ds, time.perf_counter() - start, folder))
     return 0
 
