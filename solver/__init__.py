@@ -2,6 +2,6 @@
 
 from solver.result import SimulationResult
 from solver.scene import Scene, SceneError, load_scene
-from solver.simulate import simulate
+from solver.simulation import simulate
 
 __all__ = ["simulate", "load_scene", "Scene", "SceneError", "SimulationResult"]

@@ -49,8 +49,11 @@ Params = namedtuple("Params", [
 Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
                            "density_ratio"])
 Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot"])
-State = namedtuple("State", ["pos", "vel", "local_time", "shot", "resting", "impacts", "version",
-                             "owed", "clock"])
+# vel holds drift velocities; accel the acceleration of the last kick, sync the drift time of the
+# shot's last kick (0, its birth, or its last contact): the instantaneous velocity at drift time t
+# is vel + accel (t - sync - (h - sync)/2) with kdk (see to_instant)
+State = namedtuple("State", ["pos", "vel", "accel", "local_time", "sync", "shot", "resting",
+                             "impacts", "version", "clock"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
@@ -59,12 +62,13 @@ def new_state(capacity: int) -> State:
     return State(
         pos=np.zeros((capacity, 3)),
         vel=np.zeros((capacity, 3)),
+        accel=np.zeros((capacity, 3)),
         local_time=np.zeros(capacity),
+        sync=np.zeros(capacity),
         shot=np.zeros(capacity, dtype=np.int64),
         resting=np.zeros(capacity, dtype=np.bool_),
         impacts=np.zeros(capacity, dtype=np.int64),
         version=np.zeros(capacity, dtype=np.int64),
-        owed=np.zeros(capacity),
         clock=np.zeros(4),
     )
 
@@ -82,8 +86,8 @@ def grow_state(state: State, capacity: int) -> State:
 
 
 @nb.njit(cache=True, inline="always")
-def kick(pos, vel, resting, i, h, p, flow, drag, counters):
-    """Advance shot i's velocity over h at its fixed position: drag, gravity, added mass."""
+def kick(pos, vel, accel, resting, i, h, p, flow, drag, counters):
+    """Advance shot i's velocity over h > 0 at its fixed position: drag, gravity, added mass."""
     vx = vel[i, 0]
     vy = vel[i, 1]
     vz = vel[i, 2]
@@ -131,9 +135,35 @@ def kick(pos, vel, resting, i, h, p, flow, drag, counters):
             resting[i] = False
         else:  # the plate's normal force
             vz = 0.0
+    accel[i, 0] = (vx - vel[i, 0]) / h
+    accel[i, 1] = (vy - vel[i, 1]) / h
+    accel[i, 2] = (vz - vel[i, 2]) / h
     vel[i, 0] = vx
     vel[i, 1] = vy
     vel[i, 2] = vz
+
+
+@nb.njit(cache=True)
+def to_instant(vel, accel, sync, k, t, h, p):
+    """Drift velocity -> instantaneous velocity at drift time t.
+
+    The drift velocity is the velocity at the shot's last sync point plus a kick of
+    w (h - sync), w = 1/2 (kdk) or 1 (euler); the shot has lived t - sync since.
+    """
+    w = 0.5 if p.order == 2 else 1.0
+    lag = t - sync[k] - w * (h - sync[k])
+    for c in range(3):
+        vel[k, c] += accel[k, c] * lag
+
+
+@nb.njit(cache=True)
+def from_instant(pos, vel, accel, resting, sync, k, t, h, p, flow, drag, counters):
+    """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
+    the kick of the remaining time at the contact point, so a contact costs no order."""
+    sync[k] = t
+    if h > t:
+        kick(pos, vel, accel, resting, k, (0.5 if p.order == 2 else 1.0) * (h - t), p, flow,
+             drag, counters)
 
 
 @nb.njit(cache=True, inline="always")
@@ -234,8 +264,9 @@ def shot_collision(pos, vel, resting, version, shot, i, j, t, p, contacts, count
 
 
 @nb.njit(cache=True)
-def drift(pos, vel, local_time, resting, impacts, version, shot, n, h, t_step, p, contacts,
-          times, ints, size, counters, hist, ranges, impact_log, collision_log):
+def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n, h, t_step, p,
+          flow, drag, contacts, times, ints, size, counters, hist, ranges, impact_log,
+          collision_log):
     """Move the n shots in flight on straight paths over the step that starts at t_step,
     resolving every contact in time order. Returns the (possibly grown) queue arrays."""
     start_time = 0.0
@@ -266,17 +297,22 @@ def drift(pos, vel, local_time, resting, impacts, version, shot, n, h, t_step, p
                 counters[M.EVENT_LIMIT_HITS] += 1.0
                 break
             advance(pos, vel, local_time, i, t)
+            to_instant(vel, accel, sync, i, t, h, p)
             if j < 0:
                 plate_impact(pos, vel, resting, impacts, version, shot, i, t_step + t, p,
                              counters, hist, ranges, impact_log)
+                from_instant(pos, vel, accel, resting, sync, i, t, h, p, flow, drag, counters)
                 times, ints = schedule(pos, vel, local_time, version, i, h, p, contacts,
                                        cell_of, order, start, dims, times, ints, size, False)
             if contacts is not None:  # (a None test, so numba prunes it without contacts)
                 if j >= 0:
                     advance(pos, vel, local_time, j, t)
+                    to_instant(vel, accel, sync, j, t, h, p)
                     shot_collision(pos, vel, resting, version, shot, i, j, t_step + t, p,
                                    contacts, counters, hist, ranges, collision_log)
                     for k in (i, j):
+                        from_instant(pos, vel, accel, resting, sync, k, t, h, p, flow, drag,
+                                     counters)
                         times, ints = schedule(pos, vel, local_time, version, k, h, p,
                                                contacts, cell_of, order, start, dims, times,
                                                ints, size, False)
@@ -300,8 +336,8 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
         ranges, impact_log, collision_log, trajectory_log, trajectory_shots, trajectory_stride):
     """Step until every shot has left (DONE), the time limit (TIME_LIMIT), or the kernel needs
     room (NEED_ROOM) or the next chunk of shots (NEED_SHOTS). Returns (code, queue)."""
-    pos, vel, local_time, shot, resting = s.pos, s.vel, s.local_time, s.shot, s.resting
-    impacts, version, owed, clock = s.impacts, s.version, s.owed, s.clock
+    pos, vel, accel, local_time, sync = s.pos, s.vel, s.accel, s.local_time, s.sync
+    shot, resting, impacts, version, clock = s.shot, s.resting, s.impacts, s.version, s.clock
     times, ints, size = queue
     h = p.step
     capacity = shot.size
@@ -323,12 +359,13 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                 pos[n, k] = inj_states[nxt, k]
                 vel[n, k] = inj_states[nxt, 3 + k]
             local_time[n] = born
+            sync[n] = born
             shot[n] = int(counters[M.EMITTED])
             resting[n] = False
             impacts[n] = 0
             version[n] = 0
-            owed[n] = half * (h - born)  # the kick owed for the part of this step it lives
-            kick(pos, vel, resting, n, owed[n], p, flow, drag, counters)
+            # the (half) kick for the part of this step it lives
+            kick(pos, vel, accel, resting, n, half * (h - born), p, flow, drag, counters)
             if trajectory_log is not None:
                 if shot[n] < trajectory_shots:
                     trajectory_log.append((float(shot[n]), t + born, pos[n, 0], pos[n, 1],
@@ -341,14 +378,16 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
         if n == capacity and nxt < n_inj and inj_times[nxt] < t + h:
             code = NEED_ROOM
             break
+        if nxt == n_inj and more_shots:  # this chunk is out: the next may start in this step
+            code = NEED_SHOTS
+            break
         if n == 0:
             if nxt < n_inj:
                 continue
-            code = NEED_SHOTS if more_shots else DONE
             break
-        times, ints = drift(pos, vel, local_time, resting, impacts, version, shot, n, h, t, p,
-                            contacts, times, ints, size, counters, hist, ranges, impact_log,
-                            collision_log)
+        times, ints = drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
+                            h, t, p, flow, drag, contacts, times, ints, size, counters, hist,
+                            ranges, impact_log, collision_log)
         t += h
         clock[T] = t
         clock[STEP] += 1.0
@@ -370,17 +409,17 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                 for k in range(3):
                     pos[i, k] = pos[last, k]
                     vel[i, k] = vel[last, k]
+                    accel[i, k] = accel[last, k]
+                sync[i] = sync[last]
                 shot[i] = shot[last]
                 resting[i] = resting[last]
                 impacts[i] = impacts[last]
                 version[i] = version[last]
-                owed[i] = owed[last]
                 n -= 1
-            elif p.order == 2:  # the rest of this step's half kick, and the next one's
-                kick(pos, vel, resting, i, owed[i] + 0.5 * h, p, flow, drag, counters)
-                owed[i] = 0.5 * h
-            else:
-                kick(pos, vel, resting, i, h, p, flow, drag, counters)
+            else:  # kdk: the rest of this step's half kick, and the next step's first half
+                kick(pos, vel, accel, resting, i, half * (h - sync[i]) + (h - half * h), p,
+                     flow, drag, counters)
+                sync[i] = 0.0
             i -= 1
         clock[ACTIVE] = n
         if t >= p.max_time:

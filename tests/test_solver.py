@@ -1,0 +1,274 @@
+"""The solver against independent references: scipy's solve_ivp on the same equations, the drag
+law as printed in physics.md, conservation laws, and the invariants of the contact model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import solver.simulation as simulation
+from solver import SceneError, simulate
+from solver.contacts import collide
+from solver.drag import drag_coefficient
+from solver.flow import jet_velocity
+from solver.nozzle import jet_parameters
+from solver.scene import load_scene
+
+D = 1.18e-3
+RHO_P, RHO_F, MU, G = 7850.0, 1.204, 1.81e-5, 9.81
+
+
+def reference_cd(re: float) -> float:
+    """Perry and Green, as physics.md prints it."""
+    if re < 0.1:
+        return 24 / re
+    if re < 1000:
+        return 24 / re * (1 + 0.14 * re**0.7)
+    return 0.445
+
+
+def one_shot(state, **scene):
+    """A scene of one injected 2D shot, no collisions, with events."""
+    base = {"injection": {"initial_states": [state]}, "physics": {"shot_collisions": False}}
+    for key, value in scene.items():
+        base.setdefault(key, {}).update(value) if isinstance(value, dict) else base.update(
+            {key: value})
+    return base
+
+
+def reference_impact(state, air, standoff=0.12, diameter=D):
+    """solve_ivp (DOP853, rtol 1e-11) of eq. (2) to the first plate contact z = d/2."""
+    ratio = RHO_F / RHO_P
+    factor = 2 / (2 + ratio)
+
+    def rhs(_, y):
+        x, z, vx, vz = y
+        fx, fz = air(x, z)
+        wx, wz = fx - vx, fz - vz
+        slip = math.hypot(wx, wz)
+        re = RHO_F * slip * diameter / MU
+        cd_slip = reference_cd(re) * slip if re > 0 else 0.0
+        k = 0.75 * ratio / diameter * cd_slip
+        return [vx, vz, factor * k * wx, factor * ((1 - ratio) * -G + k * wz)]
+
+    def plate(_, y):
+        return y[1] - 0.5 * diameter
+
+    plate.terminal, plate.direction = True, -1
+    sol = solve_ivp(rhs, (0, 1.0), state, method="DOP853", rtol=1e-11, atol=1e-14,
+                    events=plate)
+    t = sol.t_events[0][0]
+    return t, sol.y_events[0][0]
+
+
+def first_impact(result):
+    row = result.impacts.iloc[0]
+    return row.t, np.array([row.x, row.vx, row.vz])
+
+
+def test_drag_law_regimes_and_switch_points():
+    for re in [1e-3, 0.05, 0.0999, 0.1, 0.5, 10, 500, 999.9, 1000, 5000, 34999, 1e5]:
+        assert drag_coefficient(re) == pytest.approx(reference_cd(re), rel=1e-13)
+    # the documented jumps at the switches: 2.8 % at Re = 0.1 and 0.4 % at Re = 1000
+    assert drag_coefficient(0.1) / drag_coefficient(0.1 - 1e-12) - 1 == pytest.approx(0.0279,
+                                                                                      abs=5e-4)
+    assert 1 - drag_coefficient(1000.0) / drag_coefficient(1000 - 1e-9) == pytest.approx(
+        0.0043, abs=5e-4)
+
+
+@pytest.mark.parametrize("integrator, order, default_bound", [("kdk", 2, 1e-8),
+                                                               ("euler", 1, 1e-5)])
+def test_single_shot_in_still_air_matches_solve_ivp(integrator, order, default_bound):
+    # thrown sideways and down in still air: drag, gravity and added mass all act
+    state = [0.0, 0.12, 2.0, -5.0]
+    t_ref, y_ref = reference_impact(state, lambda x, z: (0.0, 0.0))
+    steps = np.array([1600.0, 800.0, 400.0, 200.0, 100.0, 50.0])
+    errors = []
+    for step in steps:
+        res = simulate(one_shot(state, physics={"jet": False},
+                                solver={"step_us": step, "integrator": integrator}))
+        t, got = first_impact(res)
+        errors.append(np.abs(got - y_ref[[0, 2, 3]]).max())  # x [m], vx, vz [m/s]
+        assert t == pytest.approx(t_ref, rel=2e-3)  # first order at 1.6 ms: 1.3e-3
+    # the observed order (least-squares slope over a 32x range of steps; the error's phase
+    # within a step makes single ratios scatter) is the scheme's, within 0.3
+    observed = np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert abs(observed - order) < 0.3, (errors, observed)
+    assert errors[-1] < default_bound  # at 50 us
+
+
+def test_single_shot_through_the_jet_matches_solve_ivp():
+    sc = load_scene({})
+    k, wc = jet_parameters(sc)
+    radius = sc.nozzle_radius
+
+    def air(x, z):
+        # solve_ivp's trial stages may step just below the plate: the field there is the wall's
+        ur, uz = jet_velocity(np.array([abs(x) / radius]), np.array([max(z, 0) / radius]), k)
+        return float(ur[0]) * wc * np.sign(x), float(uz[0]) * wc
+
+    # a slow shot leaving near the edge of the nozzle: the air matters most for it
+    state = [0.004, 0.12, 0.5, -8.0]
+    _, y_ref = reference_impact(state, air)
+    res = simulate(one_shot(state, solver={"step_us": 20.0}))
+    _, got = first_impact(res)
+    # the flow table's interpolation error (~1e-4 W_c, tests/test_flow.py) over a drag
+    # relaxation time of ~1 s moves the impact by far less than these bounds
+    assert got[0] == pytest.approx(y_ref[0], abs=2e-6)  # x, m
+    assert got[1] == pytest.approx(y_ref[2], abs=2e-4)  # vx, m/s
+    assert got[2] == pytest.approx(y_ref[3], abs=2e-4)  # vz, m/s
+    # and the jet did act: without it the shot lands elsewhere
+    still = simulate(one_shot(state, physics={"jet": False}, solver={"step_us": 20.0}))
+    assert abs(first_impact(still)[1][0] - got[0]) > 2e-5
+
+
+def test_oblique_collision_conserves_momentum_and_energy_and_keeps_tangential_parts():
+    vel = np.array([[3.0, -1.0, 2.0], [-1.5, 0.5, -4.0]])
+    n = np.array([0.3, -0.2, 0.9])
+    n /= np.linalg.norm(n)
+    before = vel.copy()
+    collide(vel, 0, 1, n[0], n[1], n[2], 2.0, 3.0, 1.0)
+    momentum = lambda v: 2.0 * v[0] + 3.0 * v[1]  # noqa: E731
+    energy = lambda v: 2.0 * v[0] @ v[0] + 3.0 * v[1] @ v[1]  # noqa: E731
+    assert np.allclose(momentum(vel), momentum(before), rtol=0, atol=1e-14)
+    assert energy(vel) == pytest.approx(energy(before), rel=1e-14)
+    for k in (0, 1):  # tangential components untouched
+        tangential = lambda v: v - (v @ n) * n  # noqa: E731
+        assert np.allclose(tangential(vel[k]), tangential(before[k]), rtol=0, atol=1e-15)
+    # the normal relative velocity is reversed
+    assert (vel[1] - vel[0]) @ n == pytest.approx(-((before[1] - before[0]) @ n), rel=1e-14)
+
+
+def test_head_on_collision_of_two_shots_swaps_their_velocities():
+    r = simulate({"injection": {"initial_states": [[-0.01, 0.05, 20.0, 0.0],
+                                                   [0.01, 0.05, -20.0, 0.0]]},
+                  "physics": {"drag": False, "gravity": False}})
+    c = r.collisions
+    assert len(c) == 1
+    assert c.x.iloc[0] == pytest.approx(0.0, abs=1e-12)
+    assert c.t.iloc[0] == pytest.approx((0.02 - D) / 40.0, rel=1e-12)
+    assert r.metrics["plate_impacts"] == 0
+
+
+def test_plate_bounce_returns_exactly_minus_restitution_times_vz():
+    res = simulate(one_shot([0.0, 0.05, 0.0, -20.0], physics={"drag": False, "gravity": False},
+                            plate={"restitution": 0.3}, outputs={"trajectories": 1}))
+    assert len(res.impacts) == 1
+    vz = res.impacts.vz.iloc[0]
+    assert vz == -20.0
+    assert res.impacts.energy_transferred.iloc[0] == pytest.approx(
+        0.5 * load_scene({}).shot_mass * 400 * (1 - 0.09), rel=1e-14)
+    path = res.trajectories
+    after = path[path.t > res.impacts.t.iloc[0] + 1e-4]
+    rebound = np.diff(after.z) / np.diff(after.t)
+    assert np.allclose(rebound, 0.3 * 20.0, rtol=1e-9)
+
+
+def test_no_tunnelling_with_fast_small_shots_and_a_huge_step():
+    # 0.5 mm shots at ~100 m/s move 100 diameters per 500 us step
+    res = simulate({"shots": 300, "shot": {"diameter_mm": 0.5},
+                    "nozzle": {"exit_velocity_m_s": 100.0, "rate_shots_s": 20000},
+                    "solver": {"step_us": 500.0}, "outputs": {"trajectories": 300}})
+    path = res.trajectories
+    assert path.z.min() >= 0.25e-3 * (1 - 1e-12)
+    m = res.metrics
+    assert m["first_impacts"] + m["never_reached"] == 300 and m["first_impacts"] > 200
+    for _, frame in path.groupby("t"):  # no two shots overlap at any recorded time
+        xz = frame[["x", "z"]].to_numpy()
+        if len(xz) > 1:
+            gaps = np.linalg.norm(xz[:, None] - xz[None], axis=-1) + np.eye(len(xz))
+            assert gaps.min() >= 0.5e-3 * (1 - 1e-9)
+    # and a head-on pair far closer than one step's travel still meets
+    pair = simulate({"injection": {"initial_states": [[-0.002, 0.05, 100.0, 0.0],
+                                                      [0.002, 0.05, -100.0, 0.0]]},
+                     "solver": {"step_us": 1000.0}, "physics": {"gravity": False}})
+    assert pair.metrics["shot_collisions"] == 1
+
+
+def test_low_restitution_ends_with_resting_shots():
+    # the inelastic collapse: in still air a bouncing shot's rebounds shrink geometrically
+    # (2, 0.2, 0.02 m/s) towards infinitely many impacts; below the rebound threshold it rests,
+    # slides on the frictionless plate and leaves at the edge
+    res = simulate(one_shot([0.0, 0.01, 0.5, -2.0], physics={"drag": False},
+                            plate={"restitution": 0.1}, outputs={"trajectories": 1}))
+    m = res.metrics
+    assert res.status == "success"
+    assert m["resting_contacts"] == 1 and m["plate_impacts"] <= 4
+    path = res.trajectories
+    rested = res.impacts[res.impacts.resting].t.iloc[0]
+    assert np.all(path[path.t > rested].z == 0.5 * D)
+    assert res.impacts.energy_transferred.sum() == pytest.approx(
+        0.5 * load_scene({}).shot_mass * res.impacts.vz.iloc[0] ** 2, rel=1e-9)
+    # (no drag: gravity alone returns each rebound at its own speed, so the energies telescope
+    # to the first impact's normal energy)
+    # and the full jet at C_r = 0.1 ends too, with a bounded number of impacts
+    jet = simulate({"shots": 60, "plate": {"restitution": 0.1}})
+    assert jet.status == "success"
+    assert jet.metrics["plate_impacts"] < 5 * jet.metrics["shots"]
+
+
+def test_same_scene_and_seed_give_identical_results_and_a_new_seed_does_not():
+    a, b = simulate({"seed": 3}), simulate({"seed": 3})
+    assert a.metrics == b.metrics
+    assert a.impacts.equals(b.impacts) and a.collisions.equals(b.collisions)
+    c = simulate({"seed": 4})
+    assert c.metrics != a.metrics
+
+
+def test_results_do_not_depend_on_chunk_size(monkeypatch):
+    whole = simulate({"shots": 120, "seed": 9})
+    monkeypatch.setattr(simulation, "CHUNK_SHOTS", 7)
+    chunked = simulate({"shots": 120, "seed": 9})
+    assert chunked.metrics == whole.metrics
+    assert chunked.impacts.equals(whole.impacts)
+
+
+@pytest.mark.parametrize("dimension", [2, 3])
+def test_both_dimensions_run_and_every_shot_is_accounted_for(dimension):
+    res = simulate({"dimension": dimension, "shots": 100})
+    m = res.metrics
+    assert res.status == "success"
+    assert m["shots"] == 100
+    assert m["first_impacts"] + m["never_reached"] == 100
+    assert ("y" in res.impacts.columns) == (dimension == 3)
+    assert res.histograms["impact_x"].counts.sum() == m["plate_impacts"]
+    energy = res.histograms["impact_energy_x"].counts.sum()
+    assert energy == pytest.approx(m["energy_to_plate_J"], rel=1e-12)
+
+
+def test_switched_off_outputs_are_absent():
+    res = simulate({"shots": 20, "outputs": {"events": False, "histograms": False}})
+    assert res.impacts is None and res.collisions is None and res.histograms == {}
+    assert res.metrics["plate_impacts"] > 0
+
+
+@pytest.mark.parametrize("scene, key", [
+    ({"shot": {"diameter_mm": 0}}, "shot.diameter_mm"),
+    ({"shot": {"diameter_mm": -1.0}}, "shot.diameter_mm"),
+    ({"nozzle": {"standoff_mm": -5}}, "nozzle.standoff_mm"),
+    ({"plate": {"restitution": 0.0}}, "plate.restitution"),
+    ({"plate": {"restitution": 1.5}}, "plate.restitution"),
+    ({"nozzle": {"diameter_mm": 250.0}}, "nozzle.diameter_mm"),
+    ({"nozzle": {"diameterr_mm": 9.5}}, "nozzle.diameterr_mm"),
+    ({"shot": {"diameter_m": 0.00118}}, "shot.diameter_m"),
+    ({"shots": 2.5}, "shots"),
+    ({"dimension": 4}, "dimension"),
+    ({"physics": {"drag": "yes"}}, "physics.drag"),
+    ({"injection": {"initial_states": [[0.0, 0.1, 0.0]]}}, "injection.initial_states"),
+    ({"injection": {"initial_states": [[0.0, -0.1, 0.0, 1.0]]}}, "injection.initial_states"),
+    ({"injection": {"initial_states": "0 0.1 0 -28"}}, "injection.initial_states"),
+])
+def test_bad_scenes_fail_before_any_work_naming_the_key(scene, key):
+    with pytest.raises(SceneError, match=key.replace(".", r"\.")) as err:
+        simulate(scene)
+    if "diameterr" not in key and "_m'" not in str(err.value) and "injection" not in key:
+        assert any(w in str(err.value) for w in ("in [", "in (", "one of", "exceed",
+                                                      "true or false"))
+
+
+def test_unit_slip_suggests_the_key_with_its_unit():
+    with pytest.raises(SceneError, match=r"did you mean 'shot\.diameter_mm'.*unit"):
+        simulate({"shot": {"diameter_m": 0.00118}})
