@@ -92,6 +92,27 @@ def metric_names(ds: xr.Dataset, metrics: list[str] | str | None = None) -> list
     return list(metrics)
 
 
+def log_metrics(ds: xr.Dataset, metrics: list[str] | str | None = None) -> xr.Dataset:
+    """The Dataset with ``log10_<metric>`` added for each metric positive in every run.
+
+    Energy grows like d^3 v^2: on a log scale such multiplicative effects become additive, so
+    main effects and variance shares no longer lump them into interactions (which orthogonal
+    fractions alias with the main effects of other factors).
+    """
+    out = ds.copy()
+    for metric in metric_names(ds, metrics):
+        values = ds[metric]
+        if bool((values.fillna(1.0) > 0).all()):
+            out[f"log10_{metric}"] = np.log10(values).assign_attrs(
+                units=f"log10 {values.attrs.get('units', '')}".strip(),
+                long_name=f"log10 of {values.attrs.get('long_name', metric)}")
+    return out
+
+
+def log_metric_names(ds: xr.Dataset) -> list[str]:
+    return [str(v) for v in ds.data_vars if str(v).startswith("log10_")]
+
+
 def runs(ds: xr.Dataset, metrics: list[str] | None = None) -> pd.DataFrame:
     """One row per run: point, replicate, factors, status, and the metrics (NaN where failed)."""
     metrics = metric_names(ds, metrics)
@@ -249,8 +270,14 @@ def effect_ranges(
     studentized range of k level means (Tukey's test), so testing the widest pair of k levels does
     not flatter small effects. ``significant`` is False, and ``verdict`` says so in words, when
     the range is smaller than that.
+
+    In an orthogonal fraction that leaves a residual (interactions it cannot resolve, aliased with
+    the main effects), ``residual_noise`` is the same yardstick built from the residual mean
+    square, and ``above_residual`` says whether the effect also stands out from the interactions:
+    an effect above replicate noise but within the residual may be an alias, not the factor.
     """
     effects = main_effects(ds, metrics, confidence) if effects is None else effects
+    residual = _residual_mean_squares(ds, list(dict.fromkeys(effects["metric"])))
     rows = []
     for (metric, factor), group in effects.groupby(["metric", "factor"], sort=False):
         low, high = group.loc[group["mean"].idxmin()], group.loc[group["mean"].idxmax()]
@@ -259,20 +286,44 @@ def effect_ranges(
         se = float(np.sqrt(np.mean(group["noise"] ** 2)))
         threshold = _studentized_range(confidence, k, float(df)) * se if df > 0 else np.nan
         source = group["noise_source"].iloc[0]
+        res_ms, res_df = residual.get(metric, (np.nan, 0))
+        res_threshold = (_studentized_range(confidence, k, float(res_df))
+                         * np.sqrt(res_ms / group["n"].mean()) if res_df > 0 else np.nan)
+        above_residual = pd.NA if np.isnan(res_threshold) else bool(spread > res_threshold)
         if np.isnan(threshold):
             significant, verdict = pd.NA, "noise unknown (no replicates, no residual)"
         elif spread > threshold:
             significant, verdict = True, f"above {source}"
+            if above_residual is False:
+                verdict += ", within the residual (unresolved interactions)"
         else:
             significant, verdict = False, f"smaller than {source}"
         rows.append({
             "metric": metric, "factor": factor, "range": spread,
             "level_of_min": low["level"], "level_of_max": high["level"],
             "direction": _direction(group), "noise": threshold, "noise_source": source,
-            "significant": significant, "verdict": verdict, "units": group["units"].iloc[0],
+            "significant": significant, "residual_noise": res_threshold,
+            "above_residual": above_residual, "verdict": verdict, "units": group["units"].iloc[0],
         })
     out = pd.DataFrame(rows)
-    out["significant"] = out["significant"].astype("boolean")  # NA: noise unknown
+    # NA: not testable (noise unknown / no residual)
+    out[["significant", "above_residual"]] = out[["significant", "above_residual"]].astype(
+        "boolean")
+    return out
+
+
+def _residual_mean_squares(ds: xr.Dataset, metrics: list[str]) -> dict[str, tuple[float, int]]:
+    """metric -> (mean square, df) of the ANOVA residual, when replicates give a separate noise."""
+    try:
+        table = anova(ds, metrics)  # resolved interactions are not residual
+    except NotApplicable:
+        return {}
+    out = {}
+    for metric, group in table.groupby("metric"):
+        sources = set(group["source"])
+        if RESIDUAL in sources and REPLICATE_NOISE in sources:
+            row = group[group["source"] == RESIDUAL].iloc[0]
+            out[metric] = (float(row["mean_sq"]), int(row["df"]))
     return out
 
 

@@ -148,44 +148,77 @@ def _try(build: Callable[[], str]) -> str:
 
 
 def headline_sentences(ds: xr.Dataset, metrics: list[str] | None = None) -> list[str]:
-    """One ranked sentence per metric, from the best measure the design supports."""
+    """One ranked sentence per metric, from the best measure the design supports.
+
+    Sobol studies rank by total index, Morris by mu*, orthogonal designs by variance share (on the
+    log scale when the metric is positive and the additive model fits it better there: less
+    variance left to unresolved interactions), other designs by the range of the level means.
+    """
     metrics = analysis.metric_names(ds, metrics)
     kind = analysis.design_type(ds)
     if kind == "sobol":
         return _sobol_sentences(analysis.sobol_indices(ds, metrics))
     if kind == "morris":
         return _morris_sentences(analysis.morris_indices(ds, metrics))
-    ranges = analysis.effect_ranges(ds, metrics)
+    logged = analysis.log_metrics(ds, metrics)
+    both = metrics + [m for m in analysis.log_metric_names(logged) if m[6:] in metrics]
+    ranges = analysis.effect_ranges(logged, both)
     try:
-        shares = analysis.anova(ds, metrics)
+        shares = analysis.anova(logged, both)
     except analysis.NotApplicable:
-        shares = None
-    return [_effect_sentence(metric, ranges[ranges["metric"] == metric], shares)
-            for metric in metrics]
+        return [_effect_sentence(m, ranges[ranges["metric"] == m], None) for m in metrics]
+    sentences = []
+    for metric in metrics:
+        log = f"log10_{metric}"
+        if log in both and _unexplained(shares, log) < _unexplained(shares, metric):
+            text = _effect_sentence(log, ranges[ranges["metric"] == log], shares)
+            sentences.append(f"{metric} (log scale){text[len(log):]}")
+        else:
+            sentences.append(_effect_sentence(metric, ranges[ranges["metric"] == metric], shares))
+    return sentences
+
+
+def _unexplained(shares: pd.DataFrame, metric: str) -> float:
+    """Share of variance the main effects leave to interactions and residual."""
+    rows = shares[shares["metric"] == metric]
+    left = rows["source"].str.contains(":") | (rows["source"] == analysis.RESIDUAL)
+    return float(rows.loc[left, "share"].sum())
 
 
 def _effect_sentence(metric: str, ranges: pd.DataFrame, shares: pd.DataFrame | None) -> str:
     below = ranges["significant"].map(_below_noise).astype(bool)
-    quiet, loud = ranges.loc[below, "factor"].tolist(), ranges[~below]
+    aliased = ~below & ranges["above_residual"].map(_below_noise).astype(bool)
+    quiet, maybe = ranges.loc[below, "factor"].tolist(), ranges.loc[aliased, "factor"].tolist()
+    loud = ranges[~below & ~aliased]
     if shares is not None:
-        share = shares[shares["metric"] == metric].set_index("source")["share"]
-        loud = loud.assign(share=loud["factor"].map(share)).sort_values("share", ascending=False)
-        parts = [f"{f} {s:.0%}" for f, s in zip(loud["factor"], loud["share"], strict=True)]
-        lead = (f"{parts[0].split()[0]} explains {parts[0].split()[1]} of the variance"
-                if parts else "no factor stands out")
-        rest = f", then {', '.join(parts[1:])}" if len(parts) > 1 else ""
+        table = shares[shares["metric"] == metric].set_index("source")
+        pairs = table[table.index.str.contains(":") & (table["p_value"] < 0.05)]
+        ranked = pd.concat([table.loc[loud["factor"], "share"], pairs["share"]]).sort_values(
+            ascending=False)
+        parts = [f"{source} {_percent(value)}" for source, value in ranked.items()]
+        lead = (f"{ranked.index[0]} explains {_percent(ranked.iloc[0])} of the variance"
+                if len(ranked) else "no factor stands out")
+        left = table["share"].get(analysis.RESIDUAL, 0.0)
+        if left >= 0.05:
+            parts.append(f"residual (unresolved interactions) {_percent(left)}")
     else:
         loud = loud.sort_values("range", ascending=False)
         parts = [f"{f} ({_direction_word(d)}, {r:.3g} {u})" for f, d, r, u in
                  zip(loud["factor"], loud["direction"], loud["range"], loud["units"], strict=True)]
         lead = (f"{parts[0]} moves it most across its levels" if parts
                 else "no factor stands out")
-        rest = f", then {', '.join(parts[1:])}" if len(parts) > 1 else ""
-    tail = f"; {', '.join(quiet)} below replicate noise" if quiet else ""
+    rest = f", then {', '.join(parts[1:])}" if len(parts) > 1 else ""
     source = ranges["noise_source"].iloc[0] if len(ranges) else ""
-    if quiet and source != analysis.REPLICATE_NOISE:
-        tail = f"; {', '.join(quiet)} below the noise ({source})"
+    noise = "replicate noise" if source == analysis.REPLICATE_NOISE else f"the noise ({source})"
+    tail = f"; {', '.join(quiet)} below {noise}" if quiet else ""
+    if maybe:
+        tail += (f"; {', '.join(maybe)} above noise but within the unresolved interactions "
+                 "(possibly aliases)")
     return f"{metric}: {lead}{rest}{tail}."
+
+
+def _percent(share: float) -> str:
+    return "<1%" if share < 0.005 else f"{share:.0%}"
 
 
 def _direction_word(direction: str) -> str:
@@ -356,23 +389,36 @@ def _main_effects(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
             + _table(table))
 
 
+def shares_figure(table: pd.DataFrame, metrics: list[str]) -> plt.Figure:
+    """Heat map of variance shares, metric x source, in %."""
+    shares = table.pivot(index="metric", columns="source", values="share") * 100
+    shares = shares[list(dict.fromkeys(table["source"]))].loc[metrics]
+    fig, ax = plt.subplots(figsize=(1.1 * shares.shape[1] + 3, 0.55 * len(metrics) + 1.5))
+    sns.heatmap(shares, annot=True, fmt=".0f", cmap="Blues", vmin=0, vmax=100, ax=ax,
+                cbar_kws={"label": "% of variance"})
+    ax.set(xlabel="", ylabel="")
+    return fig
+
+
 def _variance_shares(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
     def build() -> str:
         table = analysis.anova(ds, metrics)
-        shares = table.pivot(index="metric", columns="source", values="share") * 100
-        shares = shares[list(dict.fromkeys(table["source"]))].loc[metrics]
-        fig, ax = plt.subplots(figsize=(1.1 * shares.shape[1] + 3, 0.55 * len(metrics) + 1.5))
-        sns.heatmap(shares, annot=True, fmt=".0f", cmap="Blues", vmin=0, vmax=100, ax=ax,
-                    cbar_kws={"label": "% of variance"})
-        ax.set_xlabel("")
-        ax.set_ylabel("")
         caption = ("Share of each metric's variance over the design explained by each factor "
                    "(sums of squares of the level means); residual: interactions the design does "
                    "not resolve; replicate noise: scatter between replicates.")
         columns = ["metric", "source", "sum_sq", "df", "F", "p_value", "share"]
-        return (page.figure(fig, "variance_shares", caption)
-                + "<details><summary>ANOVA table</summary>" + _table(table[columns])
-                + "</details>")
+        parts = [page.figure(shares_figure(table, metrics), "variance_shares", caption)]
+        logged = analysis.log_metrics(ds, metrics)
+        logs = analysis.log_metric_names(logged)
+        if logs:
+            log_table = analysis.anova(logged, logs)
+            parts.append(page.figure(
+                shares_figure(log_table, logs), "variance_shares_log",
+                "The same on a log10 scale, where multiplicative effects (energy ~ d^3 v^2) add "
+                "up: a residual that shrinks here was multiplicative structure, not noise."))
+            table = pd.concat([table, log_table], ignore_index=True)
+        return "".join(parts) + ("<details><summary>ANOVA table</summary>"
+                                 + _table(table[columns]) + "</details>")
 
     return _try(build)
 
@@ -395,14 +441,23 @@ def _interactions(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
             a, b = chosen["source"].iloc[col].split(":")
             data = cells[(cells["metric"] == metric) & (cells["factor_a"] == a)
                          & (cells["factor_b"] == b)]
+            colours = dict(zip(sorted(data["level_b"].unique()), sns.color_palette(
+                "viridis", data["level_b"].nunique()), strict=True))
             sns.lineplot(data=data, x="level_a", y="mean", hue="level_b", marker="o",
-                         palette="viridis", errorbar=None, ax=ax, legend="full")
+                         palette=colours, errorbar=None, ax=ax, legend="full")
+            for level, group in data.groupby("level_b"):
+                spread = [group["mean"] - group["ci_low"], group["ci_high"] - group["mean"]]
+                ax.errorbar(group["level_a"], group["mean"], yerr=spread, fmt="none", capsize=2,
+                            color=colours[level])
+            p = chosen["p_value"].iloc[col]
             ax.set(xlabel=a, ylabel=metric if col == 0 else "",
-                   title=f"{a} x {b}: {chosen['share'].iloc[col]:.1%} of variance")
+                   title=f"{a} x {b}: {chosen['share'].iloc[col]:.1%} of variance"
+                   + (f", p = {p:.2g}" if np.isfinite(p) else ""))
             ax.legend(title=b, fontsize="x-small", title_fontsize="x-small")
     fig.tight_layout()
-    caption = ("Interaction plots of the three strongest pairs per metric: parallel lines mean "
-               "no interaction.")
+    caption = ("Interaction plots of the three strongest pairs per metric, 95 % intervals from "
+               "replicate noise: parallel lines mean no interaction; p tests the interaction "
+               "against replicate noise.")
     return page.figure(fig, "interactions", caption)
 
 
@@ -513,12 +568,13 @@ def distributions_figure(ds: xr.Dataset, histograms: list[str]) -> plt.Figure:
             sns.lineplot(data=table[table["factor"] == factor], x="bin", y="value", hue="level",
                          palette="viridis", ax=ax, legend=col == len(histograms) - 1)
             ax.set(xlabel=f"{hist.attrs.get('quantity', name)} [{hist.attrs.get('units', '')}]",
-                   ylabel=f"{hist.attrs.get('weight', '')} per run" if col == 0 else "",
+                   ylabel=f"{hist.attrs.get('weight', '')} per run",
                    title=f"{name} by {factor}")
             if ax.get_legend():
                 ax.legend(title=factor, fontsize="x-small", title_fontsize="x-small",
                           loc="upper left", bbox_to_anchor=(1, 1))
             ax.xaxis.label.set_size("x-small")
+            ax.yaxis.label.set_size("x-small")
     fig.tight_layout()
     return fig
 

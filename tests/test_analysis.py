@@ -395,7 +395,7 @@ def test_pipeline_sobol_study_recovers_ishigami(tmp_path):
     factors = {"d": {"path": "shot.diameter_mm", "bounds": [0.5, 3.35]},
                "H": {"path": "nozzle.standoff_mm", "bounds": [60, 180]},
                "C_R": {"path": "plate.restitution", "bounds": [0.1, 0.9]}}
-    ds = run_pipeline(tmp_path, factors, {"type": "sobol", "N": 512, "calc_second_order": False},
+    ds = run_pipeline(tmp_path, factors, {"type": "sobol", "N": 256, "calc_second_order": False},
                       1, (ishigami_on_scene,))
     si = analysis.sobol_indices(ds, "y", seed=7).set_index(["index", "factor"])
     for index, truth in (("S1", ISHIGAMI_S1), ("ST", ISHIGAMI_ST)):

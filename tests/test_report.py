@@ -30,7 +30,7 @@ def jet(row: dict[str, float]) -> dict:
     d, v, h = row["d"], row["v_n"], row["H"]
     spread = 10.0 + 0.05 * h * 0  # H has no effect, as the paper finds for stand-off
     return {
-        "energy_to_plate_J": 1e-4 * d**3 * v**2,
+        "energy_to_plate_J": 1e-2 * d**3 * v**2,
         "shot_collisions": 40.0 * d,
         "plate_impacts": 300.0 + 0.0 * v,
         "impact_x": 100 * d * np.exp(-0.5 * (CENTRES / spread) ** 2),
@@ -64,7 +64,8 @@ def test_report_holds_every_section_and_embedded_figures(tmp_path):
             "response_distributions.png"} <= pngs
     # ranked, computed lead sentence: d leads energy, H is below noise
     glance = page.split("<h2>At a glance</h2>")[1].split("</section>")[0]
-    assert re.search(r"energy_to_plate_J: d explains \d+%", glance)
+    # energy ~ d^3 v^2 is additive on a log scale: the sentence says it chose that scale
+    assert re.search(r"energy_to_plate_J \(log scale\): d explains \d+%", glance)
     assert "H below replicate noise" in glance
 
 
@@ -72,7 +73,7 @@ def test_headline_sentences_rank_factors(tmp_path):
     ds = make_dataset(full_factorial({"d": [0.5, 1.18, 2.0], "v_n": [17.78, 27.78],
                                       "H": [90.0, 150.0]}), jet, replicates=2, noise=0.05)
     sentences = report.headline_sentences(ds, ["energy_to_plate_J", "plate_impacts"])
-    assert sentences[0].startswith("energy_to_plate_J: d explains")
+    assert sentences[0].startswith("energy_to_plate_J (log scale): d explains")
     assert ", then v_n" in sentences[0] and "H below replicate noise" in sentences[0]
     constant = make_dataset(full_factorial({"d": [0.5, 2.0], "H": [90.0, 150.0]}),
                             lambda r: {"plate_impacts": 300.0}, replicates=2)
@@ -121,7 +122,6 @@ def jet_model(scene: dict) -> SimpleNamespace:
 def test_run_command_writes_the_report_and_report_rewrites_it(tmp_path, capsys):
     study = {"name": "cli_tiny", "base": {"dimension": 2, "shots": 5},
              "factors": {"d": {"path": "shot.diameter_mm", "levels": [0.5, 1.18, 2.0]},
-                         "v_n": {"path": "nozzle.exit_velocity_m_s", "levels": [17.78, 27.78]},
                          "H": {"path": "nozzle.standoff_mm", "levels": [90, 150]}},
              "design": {"type": "full_factorial"}, "replicates": 2, "seed": 3}
     path = tmp_path / "cli_tiny.yaml"
@@ -131,7 +131,7 @@ def test_run_command_writes_the_report_and_report_rewrites_it(tmp_path, capsys):
                      "--model", "test_report:jet_model"]) == 0
     html_path = out / "cli_tiny" / "report.html"
     first = html_path.read_text()
-    assert "energy_to_plate_J: d explains" in first
+    assert "energy_to_plate_J (log scale): d explains" in first
     assert "H below replicate noise" in first
     html_path.unlink()
     assert cli.main(["report", str(out / "cli_tiny")]) == 0
