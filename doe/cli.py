@@ -101,7 +101,57 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
-SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (_add_run, _add_report)
+def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "simulate", help="run one scene; write its figures (paper Figs. 2-5) and metrics.json",
+        description="Simulate one scene file and write air_velocity.png, trajectories.png, "
+                    "collisions.png, plate_impacts.png and metrics.json to <out>/<scene stem>/.")
+    parser.add_argument("scene", type=Path, help="the scene YAML file (a 'scene:' section)")
+    parser.add_argument("--out", type=Path, default=Path("results"),
+                        help="results folder (default: results); files go in <out>/<stem>")
+    parser.set_defaults(handler=_simulate)
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    import json
+
+    from solver import simulate
+    from solver.figures import write_scene_figures
+    from solver.scene import SceneError
+
+    try:
+        result = simulate(args.scene)
+    except SceneError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(result.summary())
+    folder = args.out / args.scene.stem
+    figures = write_scene_figures(result, folder)
+    metrics = {"status": result.status, "message": result.message, "metrics": result.metrics,
+               "warnings": result.warnings, "scene": result.scene.source}
+    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float) + "\n")
+    print(f"wrote {folder}/: " + ", ".join(p.name for p in figures.values()) + ", metrics.json")
+    return 0
+
+
+def _add_bench(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "bench", help="measure the solver's speed (medians of repeated runs) and JIT warm-up",
+        description="Time the reference scene and its variants after JIT warm-up (medians), and "
+                    "the warm-up of a fresh process, cold and cached; prints a markdown table.")
+    parser.add_argument("--repeats", type=int, default=7, help="runs per median (default 7)")
+    parser.set_defaults(handler=_bench)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from doe.bench import report
+
+    print(report(args.repeats))
+    return 0
+
+
+SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
+    _add_simulate, _add_run, _add_report, _add_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
