@@ -337,7 +337,11 @@ def _pending(runs: Iterable[Run], keys: list[str], store: RunStore, retry_failed
 
 def write_base_figures(study: Study, directory: Path, note: Callable[[str], None] = print
                        ) -> None:
-    """The paper's Figs. 2-5 for the study's base scene, once per base scene; never fails."""
+    """The paper's Figs. 2-5 for the study's base scene, once per base scene; never fails.
+
+    Run before the workers start: on a cold JIT cache this process compiles the solver once,
+    and the workers inherit it (fork) or load it from the cache, instead of each compiling it.
+    """
     scene = study.base_scene(BASE_OUTPUTS)
     key = run_key(scene, "solver.figures.write_scene_figures")
     stamp = directory / "scene.json"
@@ -347,9 +351,12 @@ def write_base_figures(study: Study, directory: Path, note: Callable[[str], None
     except (OSError, ValueError):
         pass
     try:
-        from solver import figures, simulate  # figures: a submodule, imported here on purpose
+        from solver import simulate
 
-        figures.write_scene_figures(simulate(scene), directory)
+        result = simulate(scene)
+        from solver import figures  # a submodule: imported only when needed
+
+        figures.write_scene_figures(result, directory)
         atomic_write(stamp, json.dumps({"key": key, "scene": scene}, indent=1).encode())
     except Exception as error:  # figures are a bonus: the study itself must go on
         note(f"base scene figures skipped: {type(error).__name__}: {error}")

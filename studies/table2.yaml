@@ -1,6 +1,7 @@
 # The paper's design of experiments (Table 2): 5 factors at 5 levels on the L25 orthogonal
-# array, each point replicated with independent nozzle sampling so that main effects carry
-# confidence intervals. Run it with:  peen-doe run studies/table2.yaml
+# array, each point replicated 16 times with independent nozzle sampling so that main effects
+# carry confidence intervals (400 runs of 250 shots). Run it with:
+#   peen-doe run studies/table2.yaml
 study:
   name: table2
   base:
@@ -19,5 +20,5 @@ study:
     C_R: {path: plate.restitution,        levels: [0.1, 0.3, 0.5, 0.7, 0.9]}
     v_n: {path: nozzle.exit_velocity_m_s, levels: [7.78, 17.78, 27.78, 37.78, 47.78]}
   design: {type: orthogonal_array}   # pydoe's Taguchi L25(5^6), first 5 columns
-  replicates: 4
+  replicates: 16
   seed: 2026

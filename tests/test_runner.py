@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import os
 import signal
 import subprocess
@@ -113,15 +113,14 @@ def test_a_killed_study_resumes_where_it_stopped(tmp_path, write_study, tiny_stu
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)]),
            "PEEN_DOE_TEST_SLEEP": "0.15"}
     runs = out / "tiny" / "runs"
-    process = subprocess.Popen(command, env=env, cwd=tmp_path, start_new_session=True,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
-    while len(list(runs.glob("*.json"))) < 4:
-        assert process.poll() is None, process.stderr.read().decode()
-        assert time.monotonic() < deadline, "no run finished in time"
-        time.sleep(0.01)
-    os.killpg(process.pid, signal.SIGKILL)  # the CLI and its pool workers, mid-study
-    process.wait()
+    with subprocess.Popen(command, env=env, cwd=tmp_path, start_new_session=True,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) as process:
+        deadline = time.monotonic() + 60
+        while len(list(runs.glob("*.json"))) < 4:
+            assert process.poll() is None, process.stderr.read().decode()
+            assert time.monotonic() < deadline, "no run finished in time"
+            time.sleep(0.01)
+        os.killpg(process.pid, signal.SIGKILL)  # the CLI and its pool workers, mid-study
     stored = {p.stem for p in runs.glob("*.json")}
     assert 4 <= len(stored) < 18 and not (out / "tiny" / "study.nc").exists()
     subprocess.run(command, env=env, cwd=tmp_path, check=True, timeout=120,
@@ -211,7 +210,7 @@ def test_bad_executor_settings(tiny_study, tmp_path):
 
 
 def test_real_solver_tiny_study(tmp_path, tiny_study):
-    if importlib.util.find_spec("solver.simulate") is None:
+    if not hasattr(importlib.import_module("solver"), "simulate"):
         pytest.skip("solver.simulate has not landed")
     tiny_study["factors"]["H"]["levels"] = [60, 120]
     tiny_study["replicates"] = 1

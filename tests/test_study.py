@@ -48,7 +48,7 @@ def test_study_file_hash_and_spec(write_study, tiny_study):
 def test_shipped_studies_load():
     table2 = load_study(STUDIES / "table2.yaml")
     assert (table2.name, table2.design, table2.replicates, table2.seed) == (
-        "table2", "orthogonal_array", 4, 2026)
+        "table2", "orthogonal_array", 16, 2026)
     assert table2.points == 25
     assert [f.name for f in table2.factors] == ["d", "D", "H", "C_R", "v_n"]
     assert table2.runs[0].scene["nozzle"]["rate_shots_s"] == pytest.approx(1951.5, abs=1)
