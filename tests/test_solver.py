@@ -201,9 +201,10 @@ def test_low_restitution_ends_with_resting_shots():
     rested = res.impacts[res.impacts.resting].t.iloc[0]
     assert np.all(path[path.t > rested].z == 0.5 * D)
     assert res.impacts.energy_transferred.sum() == pytest.approx(
-        0.5 * load_scene({}).shot_mass * res.impacts.vz.iloc[0] ** 2, rel=1e-9)
+        0.5 * load_scene({}).shot_mass * res.impacts.vz.iloc[0] ** 2, rel=1e-6)
     # (no drag: gravity alone returns each rebound at its own speed, so the energies telescope
-    # to the first impact's normal energy)
+    # to the first impact's normal energy; the straight drift is off the parabola by g h^2 / 8,
+    # which at the default step moves the rebound speeds by ~1e-7 relative)
     # and the full jet at C_r = 0.1 ends too, with a bounded number of impacts
     jet = simulate({"shots": 60, "plate": {"restitution": 0.1}})
     assert jet.status == "success"
