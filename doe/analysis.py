@@ -208,6 +208,20 @@ def _point_table(table: pd.DataFrame, metric: str, factors: list[str]) -> pd.Dat
     return points.assign(mean=grouped[metric].mean(), n=grouped[metric].count())
 
 
+def _independent_points(ds: xr.Dataset, point: pd.Series) -> np.ndarray:
+    """Mask of the points that are independent samples (all but in Sobol designs).
+
+    A Sobol (Saltelli) design repeats each base sample's value of a factor in most of its block
+    (matrix A and every AB_k, k != j): binned level means over all points would count one draw
+    many times and understate their intervals. Only the A and B rows are independent.
+    """
+    if design_type(ds) != "sobol":
+        return np.ones(len(point), bool)
+    n_points = int(ds["point"].max()) + 1
+    step = (2 if _second_order(ds, n_points) else 1) * len(factor_names(ds)) + 2
+    return np.isin(point.to_numpy() % step, (0, step - 1))
+
+
 def main_effects(
     ds: xr.Dataset, metrics: list[str] | str | None = None, confidence: float = 0.95
 ) -> pd.DataFrame:
@@ -220,12 +234,14 @@ def main_effects(
     others at the base scene), so again only replicate noise blurs them. In other designs (random)
     the other factors blur a level mean too, and the scatter of the runs within the level stands
     in (``noise_source`` "within level"). Continuous factors are grouped into quantile bins, each
-    labelled by its mean value (``binned``).
+    labelled by its mean value (``binned``); in Sobol designs only the independent A and B samples
+    enter.
     """
     factors = factor_names(ds)
     rows = []
     for metric in metric_names(ds, metrics):
         table = runs(ds, [metric]).dropna(subset=[metric])
+        table = table[_independent_points(ds, table["point"])]
         points = _point_table(table, metric, factors)
         orthogonal = _is_orthogonal(points, factors)
         binned = table.copy()
@@ -598,7 +614,7 @@ def sobol_convergence(
     step = (2 if _second_order(ds, n_points) else 1) * problem["num_vars"] + 2
     total = n_points // step
     if n_steps is None:
-        n_steps = [2**k for k in range(2, int(np.log2(total)) + 1)]
+        n_steps = [2**k for k in range(3, int(np.log2(total)) + 1)]
         n_steps = sorted(set(n_steps) | {total})
     frames = [sobol_indices(ds, metrics, conf_level, num_resamples, seed, n_base=n)
               .assign(n_base_requested=n) for n in n_steps if n <= total]

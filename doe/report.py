@@ -31,6 +31,7 @@ FIGURE_DIR = "figures"
 REPORT_NAME = "report.html"
 DPI = 100
 SIGNIFICANT, BELOW_NOISE = "#1f5fa8", "#a0a0a0"
+NEGLIGIBLE_INDEX = 0.01  # total Sobol indices below this are called negligible in the headline
 
 
 def write_report(study_dir: str | Path, ds: xr.Dataset | None = None) -> Path:
@@ -203,7 +204,7 @@ def _effect_sentence(metric: str, ranges: pd.DataFrame, shares: pd.DataFrame | N
             parts.append(f"residual (unresolved interactions) {_percent(left)}")
     else:
         loud = loud.sort_values("range", ascending=False)
-        parts = [f"{f} ({_direction_word(d)}, {r:.3g} {u})" for f, d, r, u in
+        parts = [f"{f} ({_direction_word(d)}, {r:.3g}{_unit(u)})" for f, d, r, u in
                  zip(loud["factor"], loud["direction"], loud["range"], loud["units"], strict=True)]
         lead = (f"{parts[0]} moves it most across its levels" if parts
                 else "no factor stands out")
@@ -215,6 +216,10 @@ def _effect_sentence(metric: str, ranges: pd.DataFrame, shares: pd.DataFrame | N
         tail += (f"; {', '.join(maybe)} above noise but within the unresolved interactions "
                  "(possibly aliases)")
     return f"{metric}: {lead}{rest}{tail}."
+
+
+def _unit(units: str) -> str:
+    return "" if units in ("", "1") else f" {units}"
 
 
 def _percent(share: float) -> str:
@@ -230,12 +235,15 @@ def _sobol_sentences(si: pd.DataFrame) -> list[str]:
     for metric, group in si[si["index"] == "ST"].groupby("metric", sort=False):
         group = group.sort_values("value", ascending=False)
         zero = group["ci_low"] <= 0.0
+        small = ~zero & (group["value"] < NEGLIGIBLE_INDEX)
         loud = [f"{f} {v:.2f} ± {c:.2f}" for f, v, c in
-                group.loc[~zero, ["factor", "value", "conf"]].values]
+                group.loc[~zero & ~small, ["factor", "value", "conf"]].values]
         lead = (f"total Sobol index {loud[0]}" if loud else "no factor's index is above zero")
         rest = f", then {', '.join(loud[1:])}" if len(loud) > 1 else ""
-        tail = (f"; {', '.join(group.loc[zero, 'factor'])} indistinguishable from zero"
-                if zero.any() else "")
+        tail = (f"; {', '.join(group.loc[small, 'factor'])} below {NEGLIGIBLE_INDEX}"
+                if small.any() else "")
+        tail += (f"; {', '.join(group.loc[zero, 'factor'])} indistinguishable from zero"
+                 if zero.any() else "")
         out.append(f"{metric}: {lead}{rest}{tail}.")
     return out
 
@@ -474,7 +482,7 @@ def sobol_figure(si: pd.DataFrame) -> plt.Figure:
     for ax, metric in zip(axes[0], metrics, strict=True):
         data = main[main["metric"] == metric]
         sns.barplot(data=data, x="factor", y="value", hue="index", ax=ax, errorbar=None,
-                    palette=["#7fa7d4", SIGNIFICANT])
+                    palette=["#7fa7d4", SIGNIFICANT], legend=ax is axes[0, 0])
         bars = list(ax.containers)  # snapshot: errorbar() adds containers of its own
         for container, (_, group) in zip(bars, data.groupby("index", sort=False),
                                          strict=True):
@@ -496,12 +504,15 @@ def sobol_convergence_figure(conv: pd.DataFrame) -> plt.Figure:
         sub = data[data["metric"] == metric]
         colours = dict(zip(factors, sns.color_palette(n_colors=len(factors)), strict=True))
         sns.lineplot(data=sub, x="n_base", y="value", hue="factor", marker="o", ax=ax,
-                     palette=colours)
+                     palette=colours, legend=ax is axes[0, -1])
         for factor, group in sub.groupby("factor"):
             ax.fill_between(group["n_base"], group["ci_low"], group["ci_high"], alpha=0.15,
                             color=colours[factor])
         ax.set_xscale("log", base=2)
+        ax.set_ylim(-0.2, 1.3)  # indices live in [0, 1]; early bands would swamp the scale
         ax.set(title=metric, xlabel="base samples", ylabel="ST")
+    if axes[0, -1].get_legend():
+        sns.move_legend(axes[0, -1], "upper left", bbox_to_anchor=(1, 1))
     return fig
 
 
@@ -514,7 +525,12 @@ def _sobol(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
         conv = analysis.sobol_convergence(ds, metrics)
         notes = si[si["note"] != ""][["metric", "index", "factor", "factor_b", "note"]]
         n = int(si["n_base"].min())
-        return (page.figure(sobol_figure(si), "sobol_indices",
+        single = int(ds.attrs.get("replicates", 1)) == 1
+        caveat = _note(
+            "One replicate per point: run-to-run noise (the nozzle sampling) enters every total "
+            "index, so a factor that does nothing still gets ST of about the noise's share of "
+            "the variance; a replicated study tells the two apart.") if single else ""
+        return (caveat + page.figure(sobol_figure(si), "sobol_indices",
                             f"First-order (S1) and total (ST) Sobol indices, {n} base samples, "
                             "95 % bootstrap intervals; replicates averaged per point.")
                 + page.figure(sobol_convergence_figure(conv), "sobol_convergence",

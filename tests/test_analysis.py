@@ -284,7 +284,7 @@ def test_sobol_drops_base_samples_with_failed_runs_and_converges():
     assert (si["n_base"] == 255).all()
     conv = analysis.sobol_convergence(ds, "y")
     st1 = conv[(conv["index"] == "ST") & (conv["factor"] == "x1")].set_index("n_base_requested")
-    assert list(st1.index) == [4, 8, 16, 32, 64, 128, 256]
+    assert list(st1.index) == [8, 16, 32, 64, 128, 256]
     assert st1.loc[256, "conf"] < st1.loc[8, "conf"]
 
 
