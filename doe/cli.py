@@ -150,8 +150,31 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_verify(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "verify", help="error against run time of the solver's defaults (results/verify/)",
+        description="convergence: the headline metrics' error against the time step's cost, "
+                    "as a table and a work-precision plot.")
+    parser.add_argument("what", choices=["convergence"])
+    parser.add_argument("--out", type=Path, default=Path("results") / "verify")
+    parser.add_argument("--repeats", type=int, default=5, help="runs per median (default 5)")
+    parser.set_defaults(handler=_verify)
+
+
+def _verify(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from doe.verify import write_convergence
+
+    path = write_convergence(args.out, args.repeats)
+    print(pd.read_csv(path).to_string(index=False, float_format="%.3g"))
+    print(f"written: {path} and {path.with_suffix('.png')}")
+    return 0
+
+
 SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
-    _add_simulate, _add_run, _add_report, _add_bench)
+    _add_simulate, _add_run, _add_report, _add_bench,
+    _add_verify)
 
 
 def build_parser() -> argparse.ArgumentParser:
