@@ -29,6 +29,7 @@ VIEW_HALF_WIDTH_MM = 60.0  # the jet's interesting region; the plate may be wide
 GRID_NX = 200
 GRID_NZ = 150
 DPI = 130
+STILL_AIR = 0.01  # streamlines stop where |u| < 1 % of W_c
 INCOMING = "#c0392b"
 _EMISSION_CMAP = ListedColormap(matplotlib.colormaps["plasma"](np.linspace(0.0, 0.85, 256)))
 REBOUNDING = "#2471a3"
@@ -76,7 +77,10 @@ def _air_field(sc: Scene) -> dict:
     ur, uz = jet_velocity(r_grid[None, :], z[:, None] / radius_mm, k, terms=terms)
     ux = np.sign(x)[None, :] * ur * w_c
     uz = uz * w_c
-    return {"x": x, "z": z, "ux": ux, "uz": uz, "speed": np.hypot(ux, uz), "w_c": w_c, "k": k,
+    speed = np.hypot(ux, uz)
+    still = speed < STILL_AIR * w_c  # no streamlines through (numerically) still air
+    ux, uz = np.ma.masked_where(still, ux), np.ma.masked_where(still, uz)
+    return {"x": x, "z": z, "ux": ux, "uz": uz, "speed": speed, "w_c": w_c, "k": k,
             "half": half, "standoff": standoff_mm, "radius": radius_mm,
             "still": not (sc.drag and sc.jet)}
 
@@ -121,7 +125,7 @@ def _air_velocity_figure(sc: Scene, field: dict) -> plt.Figure:
                   linewidth=0.7, arrowsize=0.8)
     _draw_geometry(ax, field)
     cbar = fig.colorbar(mesh, ax=ax, shrink=0.85, pad=0.02)
-    cbar.set_label("air speed |u| [m/s]")
+    cbar.set_label("air speed |u| [m/s]  (streamlines where |u| > 1 % of W_c)")
     note = " (drawn for reference: this scene runs in still air)" if field["still"] else ""
     ax.set_title(
         f"Air velocity of the impinging jet{note}\n"
