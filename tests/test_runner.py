@@ -81,13 +81,18 @@ def test_one_and_two_workers_give_the_same_dataset(tmp_path, tiny_study):
     assert one.sizes["run"] == 18 and set(one["status"].values) == {"success"}
 
 
-def test_dask_local_cluster_gives_the_same_dataset(tmp_path, tiny_study):
-    pytest.importorskip("distributed")
+def test_dask_gives_the_same_dataset_as_the_pool(tmp_path, tiny_study):
+    distributed = pytest.importorskip("distributed")
     pool = run_study(tiny_study, workers=2, out_dir=tmp_path / "pool", model=noisy,
                      progress="off")
-    dask = run_study(tiny_study, workers=2, executor="dask-local", out_dir=tmp_path / "dask",
-                     model=noisy, progress="off")
-    xr.testing.assert_identical(comparable(pool), comparable(dask))
+    local = run_study(tiny_study, workers=2, executor="dask-local", out_dir=tmp_path / "local",
+                      model=noisy, progress="off")
+    xr.testing.assert_identical(comparable(pool), comparable(local))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:  # "a user's cluster"
+        remote = run_study(tiny_study, executor="dask", scheduler=cluster.scheduler_address,
+                           out_dir=tmp_path / "remote", model=noisy, progress="off")
+    xr.testing.assert_identical(comparable(pool), comparable(remote))
 
 
 def test_resume_and_edit_recompute_only_what_changed(tmp_path, tiny_study, call_log):
@@ -220,5 +225,6 @@ def test_real_solver_tiny_study(tmp_path, tiny_study):
     assert (ds["shots"] == 5).all()
     assert ds["impact_x"].dims == ("run", "impact_x_bin")
     np.testing.assert_allclose(ds["impact_x"].sum("impact_x_bin"), ds["plate_impacts"])
+    assert list((tmp_path / "tiny" / "base").glob("*.png"))  # the base scene's figures
     again = run_study(tiny_study, workers=1, out_dir=tmp_path / "again", progress="off")
     xr.testing.assert_identical(comparable(ds), comparable(again))
