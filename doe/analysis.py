@@ -186,6 +186,38 @@ def noise_estimate(table: pd.DataFrame, metric: str, factors: list[str]) -> tupl
     return float(np.sqrt(ss / df)), df, source
 
 
+def outlying_runs(
+    ds: xr.Dataset, metrics: list[str] | str | None = None, threshold: float = 20.0
+) -> pd.DataFrame:
+    """Runs far from their own point's replicates: candidates for a solver problem, not noise.
+
+    The distance is a robust z: the run's departure from its point's median over the point's
+    median absolute departure (x 1.4826, a standard deviation for Gaussian noise); points need
+    4 replicates or more. Nothing is dropped; the report lists them, since one such run can swamp
+    the replicate noise of a whole study.
+    """
+    rows = []
+    for metric in metric_names(ds, metrics):
+        table = runs(ds, [metric]).dropna(subset=[metric])
+        by_point = table.groupby("point")[metric]
+        departure = table[metric] - by_point.transform("median")
+        # per point: the scatter grows with the metric (energy spans three decades)
+        scale = 1.4826 * departure.abs().groupby(table["point"]).transform("median")
+        # floor: half the study's typical relative scatter, so 4 lucky replicates of a count
+        # that agree to within 1 do not make the next one an outlier
+        centre = by_point.transform("median").abs()
+        scale = np.maximum(scale, 0.5 * (scale / centre.where(centre > 0)).median() * centre)
+        replicated = by_point.transform("count") >= 4
+        z = departure / scale.where(scale > 0)
+        for i in np.flatnonzero(replicated & (z.abs() > threshold)):
+            row = table.iloc[i]
+            rows.append({"metric": metric, "point": int(row["point"]),
+                         "replicate": int(row["replicate"]), "value": row[metric],
+                         "point_median": row[metric] - departure.iloc[i], "robust_z": z.iloc[i]})
+    return pd.DataFrame(rows, columns=["metric", "point", "replicate", "value", "point_median",
+                                       "robust_z"])
+
+
 @lru_cache(maxsize=256)
 def _studentized_range(confidence: float, k: int, df: float) -> float:
     return float(stats.studentized_range.ppf(confidence, k, df))

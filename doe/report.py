@@ -313,6 +313,12 @@ def _design_and_runs(ds: xr.Dataset) -> str:
                   "analysis; max_time runs are kept):</p>", _table(counted)]
     else:
         parts.append("<p>Every run succeeded.</p>")
+    outliers = analysis.outlying_runs(ds)
+    if len(outliers):
+        parts += [f"<p><b>Outlying replicates</b>: {len(outliers)} runs lie more than 20 robust "
+                  "standard deviations from their own point's replicates. They are kept in the "
+                  "analysis, where they inflate the replicate noise of their metric; check them "
+                  "(a solver problem is likelier than noise):</p>", _table(outliers)]
     return "".join(parts)
 
 

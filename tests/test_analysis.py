@@ -402,3 +402,13 @@ def test_pipeline_sobol_study_recovers_ishigami(tmp_path):
         for factor, x in zip(("d", "H", "C_R"), ("x1", "x2", "x3"), strict=True):
             row = si.loc[(index, factor)]
             assert row["ci_low"] <= truth[x] <= row["ci_high"], (index, factor, row["estimate"])
+
+
+def test_a_runaway_replicate_is_listed_not_dropped():
+    clean = noisy_l25(seed=0)
+    assert analysis.outlying_runs(clean).empty
+    runaway = clean.copy(deep=True)
+    runaway["y"][5] = 1e5  # e.g. a contact loop in the solver
+    found = analysis.outlying_runs(runaway)
+    assert found[["point", "replicate"]].values.tolist() == [[1, 1]]
+    assert analysis.main_effects(runaway, "y")["n"].sum() == clean.sizes["run"] * 5
