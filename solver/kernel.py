@@ -252,11 +252,17 @@ def shot_collision(pos, vel, resting, version, shot, i, j, t, p, contacts, count
         return
     vxi, vyi, vzi = vel[i, 0], vel[i, 1], vel[i, 2]
     vxj, vyj, vzj = vel[j, 0], vel[j, 1], vel[j, 2]
+    approach = ((vxi - vxj) * dx + (vyi - vyj) * dy + (vzi - vzj) * dz) / dist
     collide(vel, i, j, dx / dist, dy / dist, dz / dist, p.mass, p.mass, contacts.restitution)
-    M.record_collision(counters, hist, ranges, collision_log, t,
-                       0.5 * (pos[i, 0] + pos[j, 0]), 0.5 * (pos[i, 1] + pos[j, 1]),
-                       0.5 * (pos[i, 2] + pos[j, 2]), shot[i], shot[j],
-                       vxi, vyi, vzi, vxj, vyj, vzj)
+    if approach < p.rest_speed:
+        # shots resting against each other and the plate touch again every step: resolved,
+        # but, like the plate's resting contacts, not counted as collisions
+        counters[M.SLOW_CONTACTS] += 1.0
+    else:
+        M.record_collision(counters, hist, ranges, collision_log, t,
+                           0.5 * (pos[i, 0] + pos[j, 0]), 0.5 * (pos[i, 1] + pos[j, 1]),
+                           0.5 * (pos[i, 2] + pos[j, 2]), shot[i], shot[j],
+                           vxi, vyi, vzi, vxj, vyj, vzj)
     for k in (i, j):
         if vel[k, 2] != 0.0:
             resting[k] = False

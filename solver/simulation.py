@@ -144,6 +144,10 @@ def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
     if counters[M.EVENT_LIMIT_HITS]:
         out.append("a contact cluster exceeded the events-per-step limit (inelastic collapse?); "
                    "its remaining contacts in that step were skipped")
+    if counters[M.SLOW_CONTACTS]:
+        out.append(f"{counters[M.SLOW_CONTACTS]:.0f} shot-shot contacts slower than "
+                   f"plate.rest_speed_m_s (shots resting against each other) were resolved but "
+                   f"not counted as collisions")
     if code == K.TIME_LIMIT:
         out.append("the run hit its time limit (solver.max_time_s) before every shot left")
     return out

@@ -273,3 +273,15 @@ def test_bad_scenes_fail_before_any_work_naming_the_key(scene, key):
 def test_unit_slip_suggests_the_key_with_its_unit():
     with pytest.raises(SceneError, match=r"did you mean 'shot\.diameter_mm'.*unit"):
         simulate({"shot": {"diameter_m": 0.00118}})
+
+
+def test_shots_resting_against_each_other_are_not_counted_as_collisions():
+    # a Table 2 corner (d 0.5 mm, D 6.4 mm, H 60 mm, C_R 0.1, 7.78 m/s) whose seed once counted
+    # 750,000 "collisions": shots squeezed between each other and the plate touching every step
+    res = simulate({"seed": 458761563, "shot": {"diameter_mm": 0.5},
+                    "nozzle": {"diameter_mm": 6.4, "standoff_mm": 60, "exit_velocity_m_s": 7.78,
+                               "rate_shots_s": 1951.5}, "plate": {"restitution": 0.1},
+                    "outputs": {"events": False}})
+    assert res.status == "success"
+    assert res.metrics["shot_collisions"] < 2000  # its 15 sibling replicates: 350-420
+    assert any("not counted as collisions" in w for w in res.warnings)
