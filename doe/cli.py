@@ -152,23 +152,41 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _add_verify(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "verify", help="error against run time of the solver's defaults (results/verify/)",
-        description="convergence: the headline metrics' error against the time step's cost, "
-                    "as a table and a work-precision plot.")
-    parser.add_argument("what", choices=["convergence"])
+        "verify", help="error against run time of the solver's defaults, and its stability "
+                       "(results/verify/)",
+        description="convergence: every numerical knob's error against its run time (time "
+                    "step and integrator against solve_ivp and a finer run, flow table and "
+                    "series terms, rebound threshold, shots per run), as tables, work-precision "
+                    "plots and convergence.md. stability: Table 2's corners and extreme scenes, "
+                    "each pass/fail with the invariant that failed, in stability.md.")
+    parser.add_argument("what", choices=["convergence", "stability"])
     parser.add_argument("--out", type=Path, default=Path("results") / "verify")
     parser.add_argument("--repeats", type=int, default=5, help="runs per median (default 5)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="processes for the references, the study and the matrix (default 2)")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer points (convergence) or the CI subset (stability)")
     parser.set_defaults(handler=_verify)
 
 
 def _verify(args: argparse.Namespace) -> int:
-    import pandas as pd
+    from doe import verify
 
-    from doe.verify import write_convergence
+    start = time.perf_counter()
+    if args.what == "convergence":
+        path = verify.write_convergence(args.out, args.repeats, args.workers, args.quick)
+        print(path.read_text())
+    else:
+        names = verify.CI_SUBSET if args.quick else None
+        path = verify.write_stability(args.out, args.workers, names)
+        import pandas as pd
 
-    path = write_convergence(args.out, args.repeats)
-    print(pd.read_csv(path).to_string(index=False, float_format="%.3g"))
-    print(f"written: {path} and {path.with_suffix('.png')}")
+        table = pd.read_csv(path.with_suffix(".csv"))
+        for row in table.itertuples(index=False):
+            print(f"{'pass' if row.passed else 'FAIL'}  {row.scene}"
+                  + ("" if row.passed else f"  [{row.failed}] {row.details}"))
+        print(f"{int(table.passed.sum())} of {len(table)} scenes pass")
+    print(f"written: {path} and the csv/png beside it ({time.perf_counter() - start:.0f} s)")
     return 0
 
 

@@ -1,78 +1,1096 @@
-"""Error against run time of the solver's step (``peen-doe verify convergence``).
+"""Verification of the solver: error against run time of every numerical default
+(``peen-doe verify convergence``) and stability far outside Table 2 (``peen-doe verify
+stability``). Both write tables (csv), plots (png) and a markdown summary under
+``results/verify/``.
 
-The reference is the same scene at a much finer step; shot-shot collisions are off in this curve
-because they make a scene chaotic (a tiny change reorders every later collision), so only
-statistical comparisons are meaningful with them on.
+Convergence curves, each against an independent or much finer reference:
+
+* time integration, single shots: the shots of the reference scene's nozzle injected one by one
+  (collisions off) against :func:`reference_impact`, an independent ``solve_ivp`` integration
+  (DOP853, rtol 1e-10) of physics.md's equations with the flow summed from the series (not the
+  table), in still air and through the jet, for each integrator; the observed orders are
+  least-squares slopes;
+* time integration, full scene: the reference scene against a 2.5 us kdk run (shot-shot
+  collisions off: they make a scene chaotic, a tiny change reorders every later collision, so
+  with them on only statistical comparisons mean something; the collision counts are shown
+  against their replicate spread);
+* the flow: table resolution and series terms, against a many-term series evaluation, in the
+  field itself and in the impact velocities the shots see;
+* the rebound threshold ``plate.rest_speed_m_s``, against a threshold 50 times lower;
+* statistics: the replicate spread of each metric against the shots per run (a study run
+  through :func:`doe.run_study`), and the shots x replicates a target interval needs.
+
+Stability: :func:`stability_matrix` (Table 2's 32 corners and the extreme scenes of the issue),
+each run through :func:`check_scene`, which checks the invariants listed in
+:data:`INVARIANTS` and reports pass or fail with the invariant that failed.
 """
 
 from __future__ import annotations
 
+import contextlib
+import itertools
+import json
+import math
 import statistics
 import time
-from collections.abc import Mapping
+import warnings
+from collections.abc import Iterator, Mapping
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from solver import simulate
 
 STEPS_US = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
-REFERENCE_STEP_US = 5.0
+SHOT_STEPS_US = (6.25, 12.5, 25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
+REFERENCE_STEP_US = 2.5
+DEFAULT_STEP_US = 200.0
 HEADLINE = ("first_impact_velocity_m_s", "energy_to_plate_J", "impact_spread_mm")
+EXPECTED_ORDER = {"kdk": 2, "euler": 1}
+REFERENCE_RTOL = 1e-10
+
+# physics.md's constants, restated here so that the reference does not import the solver's
+RHO_AIR, MU_AIR, GRAVITY = 1.204, 1.81e-5, 9.81
 
 
-def _with_step(scene: Mapping, step_us: float) -> dict:
-    out = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in scene.items()}
-    out.setdefault("solver", {})["step_us"] = step_us
-    out.setdefault("physics", {})["shot_collisions"] = False
+# --------------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------------
+
+def _merge(base: Mapping, extra: Mapping) -> dict:
+    """Nested copy of base updated by extra (sections merged, not replaced)."""
+    out = {k: (_merge(v, {}) if isinstance(v, Mapping) else v) for k, v in base.items()}
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
     return out
 
 
-def step_convergence(scene: Mapping | None = None, repeats: int = 5) -> pd.DataFrame:
-    """One row per step: the error of each headline metric against the reference step, and
-    the median wall time of the scene (with its shot-shot collisions on) at that step."""
+def _with_step(scene: Mapping, step_us: float, collisions: bool = False,
+               integrator: str = "kdk") -> dict:
+    return _merge(scene, {"solver": {"step_us": step_us, "integrator": integrator},
+                          "physics": {"shot_collisions": collisions}})
+
+
+def _timed(scene: Mapping, repeats: int) -> float:
+    """Median wall time of simulate(scene) after one warm-up run."""
+    simulate(scene)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        simulate(scene)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def observed_order(steps, errors) -> float:
+    """Least-squares slope of log(error) against log(step); NaN with fewer than 2 points."""
+    steps, errors = np.asarray(steps, float), np.asarray(errors, float)
+    keep = (errors > 0) & np.isfinite(errors)
+    if keep.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(steps[keep]), np.log(errors[keep]), 1)[0])
+
+
+@contextlib.contextmanager
+def flow_table_resolution(nr: int, nz: int) -> Iterator[None]:
+    """Within the block, simulate() in this process tabulates the flow at nr x nz nodes.
+
+    The table resolution is not a scene key; this swaps the table builder that
+    ``solver.simulation`` calls (and restores it), for the resolution curves only.
+    """
+    import solver.simulation as simulation
+
+    original = simulation.flow_table_for
+
+    def resized(*args, **kwargs):
+        return original(*args, **{**kwargs, "nr": nr, "nz": nz})
+
+    simulation.flow_table_for = resized
+    try:
+        yield
+    finally:
+        simulation.flow_table_for = original
+
+
+# --------------------------------------------------------------------------------------------
+# the independent reference: physics.md's equations by solve_ivp
+# --------------------------------------------------------------------------------------------
+
+def _perry_green(re: float) -> float:
+    if re < 0.1:
+        return 24.0 / re
+    if re < 1000.0:
+        return 24.0 / re * (1.0 + 0.14 * re**0.7)
+    return 0.445
+
+
+def reference_impact(scene: Mapping, state, rtol: float = REFERENCE_RTOL) -> dict:
+    """First plate contact of one 2D shot [x, z, vx, vz] (SI) by ``solve_ivp`` (DOP853).
+
+    Eq. (2) of physics.md with its added mass, buoyancy and Perry-Green drag; the air from the
+    Gaussian impinging jet's series (``solver.flow.jet_velocity``, converged to 1e-12 W_c), not
+    the solver's table, or still air when ``physics.jet`` is false. Returns t, x, vx, vz at
+    z = d/2 (the event is located to rtol).
+    """
+    from scipy.integrate import solve_ivp
+
+    from solver.flow import jet_velocity
+    from solver.nozzle import jet_parameters
+    from solver.scene import load_scene
+
+    sc = load_scene(scene)
+    d, ratio = sc.shot_diameter, sc.air_density / sc.shot_density
+    factor = 2.0 / (2.0 + ratio) if sc.added_mass else 1.0
+    g = -sc.gravity[2]
+    k, wc = jet_parameters(sc)
+    radius = sc.nozzle_radius
+    jet = sc.jet and sc.drag
+
+    def rhs(_, y):
+        x, z, vx, vz = y
+        fx = fz = 0.0
+        if jet:  # trial stages may step just below the plate: read the wall's value there
+            ur, uz = jet_velocity(np.array([abs(x) / radius]), np.array([max(z, 0.0) / radius]),
+                                  k)
+            fx, fz = float(ur[0]) * wc * math.copysign(1.0, x), float(uz[0]) * wc
+        wx, wz = fx - vx, fz - vz
+        slip = math.hypot(wx, wz)
+        re = sc.air_density * slip * d / sc.air_viscosity
+        drag = 0.75 * ratio / d * _perry_green(re) * slip if (re > 0 and sc.drag) else 0.0
+        return [vx, vz, factor * drag * wx, factor * ((1.0 - ratio) * -g + drag * wz)]
+
+    def plate(_, y):
+        return y[1] - 0.5 * d
+
+    plate.terminal, plate.direction = True, -1
+    sol = solve_ivp(rhs, (0.0, 10.0), list(state), method="DOP853", rtol=rtol,
+                    atol=rtol * 1e-4, events=plate)
+    if not sol.t_events[0].size:
+        raise RuntimeError(f"reference shot {state} did not reach the plate within 10 s")
+    x, _, vx, vz = sol.y_events[0][0]
+    return {"t": float(sol.t_events[0][0]), "x": float(x), "vx": float(vx), "vz": float(vz)}
+
+
+def nozzle_states(scene: Mapping, count: int) -> np.ndarray:
+    """The first count shots the scene's nozzle emits, as injection rows [x, z, vx, vz]."""
+    from solver.nozzle import Nozzle
+    from solver.scene import load_scene
+
+    _, states = Nozzle(load_scene(scene)).sample(count)
+    return states[:, [0, 2, 3, 5]]
+
+
+def _reference_job(args):
+    scene, state = args
+    return reference_impact(scene, state)
+
+
+def _map(function, items, workers: int):
+    if workers <= 1:
+        return [function(item) for item in items]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(pool.map(function, items))
+
+
+# --------------------------------------------------------------------------------------------
+# convergence: time integration
+# --------------------------------------------------------------------------------------------
+
+SINGLE_SHOT_CASES = {"still air": {"physics": {"jet": False}}, "through the jet": {}}
+
+
+def single_shot_convergence(shots: int = 12, steps=SHOT_STEPS_US, integrators=("kdk", "euler"),
+                            cases=tuple(SINGLE_SHOT_CASES), workers: int = 2,
+                            repeats: int = 3) -> pd.DataFrame:
+    """Error of single shots against :func:`reference_impact`, per case, integrator and step.
+
+    The first ``shots`` shots of the reference scene's nozzle are injected at t = 0 with shot-
+    shot collisions off, so each flies alone. Errors are rms over the shots: normal impact
+    velocity [m/s], impact position x [m] and energy transferred (relative). ``seconds`` is the
+    median wall time of the run of all the shots.
+    """
+    from solver.scene import load_scene
+
+    states = nozzle_states({}, shots)
+    mass = load_scene({}).shot_mass
+    rows = []
+    for case in cases:
+        base = _merge(SINGLE_SHOT_CASES[case], {"injection": {"initial_states": states.tolist()},
+                                                "physics": {"shot_collisions": False}})
+        refs = _map(_reference_job, [(base, list(s)) for s in states], workers)
+        ref_vz = np.array([r["vz"] for r in refs])
+        ref_x = np.array([r["x"] for r in refs])
+        ref_energy = 0.5 * mass * ref_vz**2 * (1 - 0.5**2)
+        for integrator, step in itertools.product(integrators, steps):
+            scene = _with_step(base, step, integrator=integrator)
+            res = simulate(scene)
+            first = res.impacts[res.impacts["first"]].sort_values("shot")
+            index = first.shot.to_numpy()
+            if len(index) != shots:
+                raise RuntimeError(f"{case}, {integrator}, {step} us: {len(index)} of {shots} "
+                                   f"shots reached the plate")
+            rows.append({
+                "case": case, "integrator": integrator, "step_us": step,
+                "seconds": _timed(scene, repeats),
+                "impact_velocity_error_m_s": _rms(first.vz.to_numpy() - ref_vz[index]),
+                "impact_position_error_m": _rms(first.x.to_numpy() - ref_x[index]),
+                "energy_relative_error": _rms(first.energy_transferred.to_numpy()
+                                              / ref_energy[index] - 1),
+            })
+    return pd.DataFrame(rows)
+
+
+def _rms(values) -> float:
+    values = np.asarray(values, float)
+    return float(np.sqrt(np.mean(values**2)))
+
+
+def orders_table(table: pd.DataFrame, quantities: tuple[str, ...], group=("case", "integrator"),
+                 fine: int = 3) -> pd.DataFrame:
+    """Observed order per group and quantity: over all steps, and over the ``fine`` smallest
+    (the asymptotic regime); beside the integrator's expected order."""
+    rows = []
+    for keys, part in table.groupby(list(group), sort=False):
+        part = part.sort_values("step_us")
+        for quantity in quantities:
+            rows.append({**dict(zip(group, keys, strict=True)), "quantity": quantity,
+                         "expected": EXPECTED_ORDER[dict(zip(group, keys, strict=True))[
+                             "integrator"]],
+                         "observed": observed_order(part.step_us, part[quantity]),
+                         "observed_fine": observed_order(part.step_us[:fine],
+                                                         part[quantity][:fine]),
+                         "fine_steps_us": f"{part.step_us.iloc[0]:g}-"
+                                          f"{part.step_us.iloc[fine - 1]:g}"})
+    return pd.DataFrame(rows)
+
+
+SCENE_QUANTITIES = ("first_impact_velocity_m_s", "energy_to_plate_J", "impact_spread_mm",
+                    "plate_impacts")
+
+
+def step_convergence(scene: Mapping | None = None, repeats: int = 5, steps=STEPS_US,
+                     integrators=("kdk", "euler")) -> pd.DataFrame:
+    """One row per integrator and step: the error of each headline metric against a
+    ``REFERENCE_STEP_US`` kdk run (shot-shot collisions off), the collision count's change
+    with them on, and the median wall time of the scene with its collisions on."""
     scene = dict(scene or {})
     reference = simulate(_with_step(scene, REFERENCE_STEP_US)).metrics
+    reference_on = simulate(_with_step(scene, REFERENCE_STEP_US, collisions=True)).metrics
     rows = []
-    for step in STEPS_US:
-        got = simulate(_with_step(scene, step)).metrics
-        timed = {**scene, "solver": {**scene.get("solver", {}), "step_us": step}}
-        simulate(timed)
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            simulate(timed)
-            times.append(time.perf_counter() - start)
-        row = {"step_us": step, "seconds": statistics.median(times)}
-        for name in HEADLINE:
+    for integrator, step in itertools.product(integrators, steps):
+        got = simulate(_with_step(scene, step, integrator=integrator)).metrics
+        timed = _with_step(scene, step, collisions=True, integrator=integrator)
+        on = simulate(timed).metrics
+        row = {"integrator": integrator, "step_us": step, "seconds": _timed(timed, repeats)}
+        for name in SCENE_QUANTITIES:
             row[f"{name}_error"] = abs(got[name] - reference[name])
             row[f"{name}_relative"] = abs(got[name] / reference[name] - 1)
+        row["shot_collisions_change"] = abs(on["shot_collisions"] - reference_on["shot_collisions"])
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def write_convergence(out_dir: Path, repeats: int = 5) -> Path:
-    """Write the table (csv) and the work-precision plot (png); returns the csv's path."""
+# --------------------------------------------------------------------------------------------
+# convergence: the flow
+# --------------------------------------------------------------------------------------------
+
+TABLE_SIZES = ((64, 32), (128, 64), (256, 128), (512, 256), (1024, 512), (2048, 1024))
+FLOW_SCENES = {"reference": {},
+               "worst corner (d 0.5, D 6.4, H 60)": {"shot": {"diameter_mm": 0.5},
+                                                    "nozzle": {"diameter_mm": 6.4,
+                                                               "standoff_mm": 60.0}}}
+
+
+def _table_args(scene: Mapping) -> tuple[float, float, float, float]:
+    from solver.nozzle import jet_parameters
+    from solver.scene import load_scene
+
+    sc = load_scene(scene)
+    k, _ = jet_parameters(sc)
+    r = sc.nozzle_radius
+    return k, sc.half_width / r, 0.5 * sc.shot_diameter / r, sc.standoff / r
+
+
+def table_convergence(sizes=TABLE_SIZES, samples: int = 3000, shots: int = 12,
+                      step_us: float = 25.0) -> pd.DataFrame:
+    """Table resolution: the field's error against a 6000-term series (``table_error``), the
+    build time, and the change of the single shots' impact velocities against the finest table
+    (same shots and step, so the step error cancels)."""
+    from solver.flow import build_flow_table, table_error
+
+    rows = []
+    for name, extra in FLOW_SCENES.items():
+        args = _table_args(extra)
+        states = nozzle_states(extra, shots)
+        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()}}),
+                           step_us)
+        velocities = {}
+        for nr, nz in sizes:
+            with flow_table_resolution(nr, nz):
+                res = simulate(scene)
+            first = res.impacts[res.impacts["first"]].sort_values("shot")
+            velocities[nr, nz] = first.set_index("shot").vz
+        finest = velocities[sizes[-1]]
+        for nr, nz in sizes:
+            build_flow_table(*args, nr=nr, nz=nz)  # warm
+            seconds = min(build_flow_table(*args, nr=nr, nz=nz).build_seconds for _ in range(3))
+            error = table_error(build_flow_table(*args, nr=nr, nz=nz), samples=samples)
+            change = (velocities[nr, nz] - finest).dropna()
+            rows.append({"scene": name, "nr": nr, "nz": nz, "build_seconds": seconds,
+                         "max_error_wc": error["max"], "rms_error_wc": error["rms"],
+                         "near_plate_max_wc": error["max_near_plate"],
+                         "impact_velocity_change_m_s": _rms(change) if (nr, nz) != sizes[-1]
+                         else np.nan})
+    return pd.DataFrame(rows)
+
+
+TERMS = (25, 50, 100, 150, 200, 300, 500, 1000)
+
+
+def terms_convergence(terms=TERMS, reference_terms: int = 6000, shots: int = 12,
+                      step_us: float = 25.0, samples: int = 2000) -> pd.DataFrame:
+    """Series terms: the tabulated field's error against ``reference_terms`` (smooth and plain
+    partial sums) at random points, the table's build time, and the change of the single shots'
+    impact velocities against a table of ``reference_terms`` terms (scene key
+    ``solver.flow_terms``)."""
+    from solver.flow import build_flow_table, jet_velocity, required_terms
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for name, extra in FLOW_SCENES.items():
+        k, r_max, z_min, z_max = _table_args(extra)
+        r = rng.uniform(0.0, r_max, samples)
+        z = np.concatenate([rng.uniform(z_min, z_max, samples // 2),
+                            rng.uniform(z_min, z_min + 1.0, samples - samples // 2)])
+        ur_ref, uz_ref = jet_velocity(r, z, k, reference_terms)
+        states = nozzle_states(extra, shots)
+        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()}}),
+                           step_us)
+
+        def impact_vz(n, scene=scene):
+            res = simulate(_merge(scene, {"solver": {"flow_terms": n}}))
+            return res.impacts[res.impacts["first"]].set_index("shot").vz
+
+        ref_vz = impact_vz(reference_terms)
+        default = required_terms(k, r_max)
+        for n in sorted(set(terms) | {default}):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                errors = {}
+                for taper, label in ((0.25, "smooth"), (0.0, "plain")):
+                    ur, uz = jet_velocity(r, z, k, n, taper)
+                    errors[label] = float(max(np.abs(ur - ur_ref).max(),
+                                              np.abs(uz - uz_ref).max()))
+                build_flow_table(k, r_max, z_min, z_max, terms=n)
+                seconds = min(build_flow_table(k, r_max, z_min, z_max, terms=n).build_seconds
+                              for _ in range(3))
+                change = (impact_vz(n) - ref_vz).dropna()
+            rows.append({"scene": name, "terms": n, "default": n == default,
+                         "build_seconds": seconds, "max_error_wc": errors["smooth"],
+                         "plain_sum_max_error_wc": errors["plain"],
+                         "impact_velocity_change_m_s": _rms(change)})
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# convergence: rebound threshold
+# --------------------------------------------------------------------------------------------
+
+REST_SPEEDS = (0.5, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005)
+REST_REFERENCE = 0.001
+REST_SCENES = {"reference (C_r 0.5)": {}, "C_r 0.1": {"plate": {"restitution": 0.1}}}
+REST_QUANTITIES = ("energy_to_plate_J", "impact_velocity_m_s", "plate_impacts",
+                   "first_impact_velocity_m_s")
+
+
+def rest_speed_convergence(speeds=REST_SPEEDS, repeats: int = 5) -> pd.DataFrame:
+    """``plate.rest_speed_m_s``: metrics against a ``REST_REFERENCE`` m/s threshold (collisions
+    off: deterministic), and the median wall time with collisions on."""
+    rows = []
+    for name, extra in REST_SCENES.items():
+        def scene(speed, collisions=False, extra=extra):
+            return _merge(_with_step(extra, DEFAULT_STEP_US, collisions),
+                          {"plate": {"rest_speed_m_s": speed}})
+
+        reference = simulate(scene(REST_REFERENCE)).metrics
+        for speed in speeds:
+            got = simulate(scene(speed)).metrics
+            row = {"scene": name, "rest_speed_m_s": speed,
+                   "seconds": _timed(scene(speed, True), repeats)}
+            for q in REST_QUANTITIES:
+                row[f"{q}_relative"] = abs(got[q] / reference[q] - 1)
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# convergence: statistics (a study)
+# --------------------------------------------------------------------------------------------
+
+SHOTS_LEVELS = (50, 100, 250, 500, 1000, 2000)
+STAT_METRICS = ("first_impact_velocity_m_s", "energy_per_shot_J", "impact_spread_mm",
+                "collisions_per_shot", "impacts_per_shot")
+
+
+def statistics_study(levels=SHOTS_LEVELS, replicates: int = 12, seed: int = 2026) -> dict:
+    """The study behind the statistics curve: the reference scene at each shots-per-run level,
+    ``replicates`` seeds each."""
+    return {"name": "verify_statistics", "base": {"dimension": 2},
+            "factors": {"shots": {"path": "shots", "levels": list(levels)}},
+            "design": {"type": "full_factorial"}, "replicates": replicates, "seed": seed}
+
+
+def statistics_convergence(out_dir: Path, levels=SHOTS_LEVELS, replicates: int = 12,
+                           workers: int = 2) -> pd.DataFrame:
+    """Replicate spread (standard deviation over seeds) of each metric against the shots per
+    run, its fitted exponent (expected -1/2) and the replicates a target interval needs."""
+    from doe import run_study, run_table
+
+    ds = run_study(statistics_study(levels, replicates), workers=workers, out_dir=out_dir,
+                   progress="off")
+    runs = run_table(ds)
+    runs = runs[runs.status == "success"].copy()
+    runs["collisions_per_shot"] = runs.shot_collisions / runs.shots
+    runs["impacts_per_shot"] = runs.plate_impacts / runs.shots
+    rows = []
+    for shots, part in runs.groupby("shots"):
+        row = {"shots": int(shots), "replicates": len(part),
+               "seconds_per_run": float(part.wall_time_s.median())}
+        for m in STAT_METRICS:
+            row[f"{m}_mean"] = float(part[m].mean())
+            row[f"{m}_sd"] = float(part[m].std(ddof=1))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def spread_exponents(table: pd.DataFrame) -> dict[str, float]:
+    """Fitted exponent p of sd ~ shots^p per metric (1/sqrt(N) statistics: p = -1/2)."""
+    return {m: observed_order(table.shots, table[f"{m}_sd"]) for m in STAT_METRICS}
+
+
+def sizing(table: pd.DataFrame, target_relative: float = 0.01, level: float = 0.95) -> pd.DataFrame:
+    """Shot-runs (shots per run x replicates) for a confidence interval of +-target_relative of
+    each metric's mean, from the fitted sd ~ c / sqrt(N) (normal quantile, large samples)."""
+    from scipy.stats import norm
+
+    z = norm.ppf(0.5 + level / 2)
+    rows = []
+    for m in STAT_METRICS:
+        c = float(np.median(table[f"{m}_sd"] * np.sqrt(table.shots)))
+        mean = float(table[f"{m}_mean"].iloc[-1])
+        shot_runs = (z * c / (target_relative * abs(mean))) ** 2
+        rows.append({"metric": m, "sd_times_sqrt_shots": c, "mean": mean,
+                     f"shots_x_replicates_for_{target_relative:g}": shot_runs,
+                     "replicates_at_250_shots": math.ceil(shot_runs / 250)})
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# writing the convergence results
+# --------------------------------------------------------------------------------------------
+
+def _markdown(table: pd.DataFrame, fmt: str = ".3g") -> str:
+    """A pipe table (no tabulate dependency)."""
+    def cell(v):
+        if isinstance(v, float | np.floating):
+            return "nan" if math.isnan(v) else format(v, fmt)
+        return str(v)
+
+    lines = ["| " + " | ".join(map(str, table.columns)) + " |",
+             "|" + "---|" * len(table.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |"
+              for row in table.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def _plot(path: Path, title: str, xlabel: str, ylabel: str, series, marks=()) -> None:
+    """series: (label, x, y); marks: (label, x, y) circled points (the defaults)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    table = step_convergence(repeats=repeats)
-    path = out_dir / "step_convergence.csv"
-    table.to_csv(path, index=False)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name in HEADLINE:
-        ax.loglog(table.seconds, table[f"{name}_relative"], "o-", label=name)
-    default = table[table.step_us == 200.0]
-    ax.scatter(default.seconds, default["first_impact_velocity_m_s_relative"], s=150,
-               facecolors="none", edgecolors="k", label="default step (200 us)")
-    ax.set_xlabel("wall time per reference scene [s] (median)")
-    ax.set_ylabel(f"relative error against a {REFERENCE_STEP_US:g} us run")
-    ax.set_title("Time step: error against run time (reference scene)")
-    ax.legend(fontsize=8)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for label, x, y in series:
+        ax.loglog(x, y, "o-", label=label, ms=4)
+    for label, x, y in marks:
+        ax.scatter(x, y, s=150, facecolors="none", edgecolors="k", zorder=5, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out_dir / "step_convergence.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
+                      quick: bool = False) -> Path:
+    """Every convergence curve: csv + png per knob, and ``convergence.md`` (returned) with the
+    orders and the defaults' error and cost. ``quick``: fewer points (for tests)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = ["# Error against run time (`peen-doe verify convergence`)", ""]
+
+    # time integration, single shots against solve_ivp
+    shots = 4 if quick else 12
+    steps = (12.5, 25.0, 50.0, 100.0, 200.0) if quick else SHOT_STEPS_US
+    single = single_shot_convergence(shots, steps, workers=workers, repeats=repeats)
+    single.to_csv(out_dir / "single_shot_convergence.csv", index=False)
+    orders = orders_table(single, ("impact_velocity_error_m_s", "impact_position_error_m"))
+    orders.to_csv(out_dir / "orders.csv", index=False)
+    series, marks = [], []
+    for (case, integrator), part in single.groupby(["case", "integrator"], sort=False):
+        series.append((f"{case}, {integrator}", part.seconds, part.impact_velocity_error_m_s))
+        d = part[part.step_us == DEFAULT_STEP_US]
+        if integrator == "kdk":
+            marks.append((f"default 200 us ({case})", d.seconds, d.impact_velocity_error_m_s))
+    _plot(out_dir / "single_shot_convergence.png",
+          f"Time step, {shots} single shots against solve_ivp (rtol 1e-10, series flow)",
+          "wall time of the run [s] (median)", "rms normal impact velocity error [m/s]",
+          series, marks)
+    md += ["## Time integration: single shots against `solve_ivp` (rtol 1e-10, series flow)", "",
+           f"{shots} shots of the reference nozzle, each alone; rms over the shots.", "",
+           _markdown(single, ".3g"), "",
+           "Observed orders (least-squares slope of log error against log step; `observed_fine`"
+           " over the three smallest steps):", "",
+           _markdown(orders, ".2f"), ""]
+
+    # time integration, full scene
+    scene_steps = (50.0, 100.0, 200.0, 400.0) if quick else STEPS_US
+    table = step_convergence(repeats=repeats, steps=scene_steps)
+    table.to_csv(out_dir / "step_convergence.csv", index=False)
+    scene_orders = orders_table(table.assign(case="reference scene"),
+                                tuple(f"{q}_error" for q in SCENE_QUANTITIES))
+    series, marks = [], []
+    for integrator, part in table.groupby("integrator", sort=False):
+        for name in HEADLINE:
+            series.append((f"{name} ({integrator})", part.seconds, part[f"{name}_relative"]))
+    d = table[(table.step_us == DEFAULT_STEP_US) & (table.integrator == "kdk")]
+    marks.append(("default (kdk, 200 us)", d.seconds, d["first_impact_velocity_m_s_relative"]))
+    _plot(out_dir / "step_convergence.png",
+          "Time step: reference scene (collisions off) against a 2.5 us kdk run",
+          "wall time per reference scene, collisions on [s] (median)", "relative error",
+          series, marks)
+    md += ["## Time integration: the reference scene against a 2.5 us kdk run", "",
+           "Shot-shot collisions off for the errors (with them on the scene is chaotic); "
+           "`shot_collisions_change` is the count's change with them on, to be read against "
+           "its replicate spread (statistics below).", "",
+           _markdown(table, ".3g"), "",
+           _markdown(scene_orders, ".2f"), ""]
+
+    # the flow
+    sizes = TABLE_SIZES[1:5] if quick else TABLE_SIZES
+    tables = table_convergence(sizes, samples=1000 if quick else 3000, shots=shots)
+    tables.to_csv(out_dir / "flow_table_convergence.csv", index=False)
+    series = [(f"{s} field max", p.build_seconds, p.max_error_wc)
+              for s, p in tables.groupby("scene", sort=False)]
+    marks = [("default 512 x 256", p[p.nr == 512].build_seconds, p[p.nr == 512].max_error_wc)
+             for _, p in tables.groupby("scene", sort=False)][:1]
+    _plot(out_dir / "flow_table_convergence.png",
+          "Flow table resolution against a 6000-term series", "table build time [s]",
+          "max |u - u_series| [W_c]", series, marks)
+    terms = terms_convergence((50, 100, 300, 1000) if quick else TERMS, shots=shots,
+                              reference_terms=3000 if quick else 6000,
+                              samples=600 if quick else 2000)
+    terms.to_csv(out_dir / "flow_terms_convergence.csv", index=False)
+    series = [(f"{s} ({kind})", p.build_seconds, p[col])
+              for s, p in terms.groupby("scene", sort=False)
+              for kind, col in (("smooth sum", "max_error_wc"),
+                                ("plain sum", "plain_sum_max_error_wc"))]
+    marks = [("default terms", p[p.default].build_seconds, p[p.default].max_error_wc)
+             for _, p in terms.groupby("scene", sort=False)]
+    _plot(out_dir / "flow_terms_convergence.png", "Series terms against a many-term series",
+          "table build time [s]", "max |u - u_reference| [W_c]", series, marks)
+    md += ["## The flow: table resolution against a 6000-term series", "",
+           f"Field error at random points (a third within one radius of the plate); "
+           f"`impact_velocity_change_m_s`: rms change of {shots} single shots' impact velocity "
+           "against the finest table, same step (25 us).", "",
+           _markdown(tables, ".3g"), "",
+           "## The flow: series terms", "",
+           _markdown(terms, ".3g"), ""]
+
+    # rebound threshold
+    rest = rest_speed_convergence(REST_SPEEDS[1:5] if quick else REST_SPEEDS, repeats)
+    rest.to_csv(out_dir / "rest_speed_convergence.csv", index=False)
+    series = [(f"{s}: {q}", p.rest_speed_m_s, p[f"{q}_relative"].clip(lower=1e-17))
+              for s, p in rest.groupby("scene", sort=False) for q in REST_QUANTITIES[:3]]
+    marks = [("default 0.05 m/s", p[p.rest_speed_m_s == 0.05].rest_speed_m_s,
+              p[p.rest_speed_m_s == 0.05].impact_velocity_m_s_relative)
+             for _, p in rest.groupby("scene", sort=False)]
+    _plot(out_dir / "rest_speed_convergence.png",
+          f"Rebound threshold against {REST_REFERENCE} m/s (collisions off)",
+          "plate.rest_speed_m_s [m/s]", "relative change", series, marks)
+    md += [f"## Rebound threshold against {REST_REFERENCE} m/s", "",
+           _markdown(rest, ".3g"), ""]
+
+    # statistics
+    levels = (50, 100, 250) if quick else SHOTS_LEVELS
+    stats = statistics_convergence(out_dir / "studies", levels, 4 if quick else 12, workers)
+    stats.to_csv(out_dir / "statistics_convergence.csv", index=False)
+    exponents = spread_exponents(stats)
+    size = sizing(stats)
+    size.to_csv(out_dir / "statistics_sizing.csv", index=False)
+    series = [(f"{m} (p = {exponents[m]:.2f})", stats.shots,
+               stats[f"{m}_sd"] / stats[f"{m}_mean"].abs()) for m in STAT_METRICS]
+    d = stats[stats.shots == 250]
+    marks = [("default 250 shots", d.shots,
+              d["energy_per_shot_J_sd"] / d["energy_per_shot_J_mean"])]
+    _plot(out_dir / "statistics_convergence.png",
+          "Run-to-run spread against shots per run (reference scene)", "shots per run",
+          "replicate sd / mean", series, marks)
+    md += ["## Statistics: run-to-run spread against shots per run", "",
+           _markdown(stats, ".3g"), "",
+           "Fitted exponent p of sd ~ shots^p (1/sqrt(N) statistics: -0.5): "
+           + ", ".join(f"{m} {p:.2f}" for m, p in exponents.items()), "",
+           "Shots x replicates for a 95 % interval of +-1 % of the mean (the interval of a "
+           "mean over R replicates of N shots is 1.96 sd(N) / sqrt(R), sd(N) ~ c / sqrt(N)):",
+           "", _markdown(size, ".3g"), ""]
+    path = out_dir / "convergence.md"
+    path.write_text("\n".join(md) + "\n")
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# stability
+# --------------------------------------------------------------------------------------------
+
+INVARIANTS = {
+    "finite": "every metric and every recorded value finite (means over no events may be NaN)",
+    "above_plate": "no shot centre below d/2 (beyond 1e-12 relative) at any recorded time",
+    "no_overlap": "no two shots closer than d (1 - 1e-9) at a step end",
+    "elastic_collisions": "each elastic shot-shot collision conserves momentum and energy to "
+                          "1e-12 relative",
+    "plate_energy": "no energy gained at a plate impact: 0 <= transferred <= the normal energy, "
+                    "and it is m vz^2 (1 - C_r^2) / 2 (all of it when the shot comes to rest)",
+    "step_halving": "headline metrics at half the step within 4 standard errors (+ 0.1 %)",
+    "run_ends": "status success, no events-per-step limit hit (no inelastic collapse, no stall)",
+    "scene_check": "the scene's own check (analytic answer, symmetry, or that it reaches its "
+                   "regime)",
+}
+OVERLAP_TOLERANCE = 1e-9  # relative to d; contacts are resolved exactly, so only round-off
+CONSERVATION_TOLERANCE = 1e-12
+STEP_HALVING_SIGMAS = 4.0
+STEP_HALVING_FLOOR = 1e-3
+STALL_SECONDS = 60.0
+TABLE2_BASE = {"dimension": 2, "shots": 250, "nozzle": {"rate_shots_s": 1951.5}}
+TABLE2_LOW_HIGH = {"shot.diameter_mm": (0.5, 3.35), "nozzle.diameter_mm": (6.4, 15.9),
+                   "nozzle.standoff_mm": (60.0, 180.0), "plate.restitution": (0.1, 0.9),
+                   "nozzle.exit_velocity_m_s": (7.78, 47.78)}
+
+
+def _nested(flat: Mapping) -> dict:
+    out: dict = {}
+    for path, value in flat.items():
+        node = out
+        *parents, leaf = path.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return out
+
+
+def _force_free_cluster(dimension: int, count: int = 48, seed: int = 5) -> dict:
+    """Shots on a grid 1.5 d apart with random velocities, no drag, no gravity, an elastic
+    plate: every velocity change is a recorded event, so each collision's outgoing velocities
+    are the next event's incoming ones."""
+    rng = np.random.default_rng(seed)
+    d = 1.18e-3
+    side = math.ceil(count ** (1 / dimension)) + 1
+    rows = []
+    for cell in itertools.product(range(side), repeat=dimension):
+        if len(rows) == count:
+            break
+        p = 1.5 * d * np.array(cell, float)
+        v = rng.normal(0.0, 5.0, dimension)
+        if dimension == 2:
+            rows.append([p[0], 0.02 + p[1], v[0], v[1]])
+        else:
+            rows.append([p[0], p[1], 0.02 + p[2], v[0], v[1], v[2]])
+    return {"dimension": dimension, "injection": {"initial_states": rows},
+            "physics": {"drag": False, "gravity": False}, "plate": {"restitution": 1.0},
+            "nozzle": {"standoff_mm": 200.0}}
+
+
+def _terminal_velocity(d: float, rho_p: float = 7850.0) -> float:
+    """Speed at which drag balances weight minus buoyancy (physics.md's law), by a root find."""
+    from scipy.optimize import brentq
+
+    ratio = RHO_AIR / rho_p
+
+    def balance(v):
+        re = RHO_AIR * v * d / MU_AIR
+        return 0.75 * ratio / d * _perry_green(re) * v * v - (1 - ratio) * GRAVITY
+
+    return float(brentq(balance, 1e-9, 1e3, xtol=1e-15, rtol=1e-15))
+
+
+def stability_matrix() -> dict[str, dict]:
+    """name -> {"scene": mapping, "check": name of a scene-specific check or None}."""
+    matrix = {}
+    for levels in itertools.product((0, 1), repeat=5):
+        flat = {path: TABLE2_LOW_HIGH[path][i] for path, i in zip(TABLE2_LOW_HIGH, levels,
+                                                                  strict=True)}
+        name = "corner " + " ".join(f"{p.split('.')[-1].split('_')[0][:4]}={v:g}"
+                                    for p, v in flat.items())
+        matrix[name] = {"scene": _merge(TABLE2_BASE, _nested(flat)), "check": None}
+    weak = {"seed": 458761563, "shot": {"diameter_mm": 0.5}, "plate": {"restitution": 0.1},
+            "nozzle": {"diameter_mm": 6.4, "standoff_mm": 60.0, "exit_velocity_m_s": 7.78}}
+    matrix["corner d=0.5 D=6.4 H=60 C_R=0.1 v=7.78, seed 458761563"] = {
+        "scene": _merge(TABLE2_BASE, weak), "check": None}
+    beyond = {
+        "0.1 mm shots": {"shot": {"diameter_mm": 0.1}},
+        "6 mm shots": {"shot": {"diameter_mm": 6.0}},
+        "exit velocity 100 m/s": {"nozzle": {"exit_velocity_m_s": 100.0}},
+        "restitution 0.01": {"plate": {"restitution": 0.01}},
+        "restitution 0.99": {"plate": {"restitution": 0.99}},
+        "ten times the mass flow": {"nozzle": {"mass_flow_kg_min": 50.0}},
+        "stand-off 20 mm": {"nozzle": {"standoff_mm": 20.0}},
+        "3D, ten times the mass flow": {"dimension": 3, "nozzle": {"mass_flow_kg_min": 50.0}},
+    }
+    for name, scene in beyond.items():
+        matrix[name] = {"scene": scene, "check": None}
+    matrix["Re above 35000 (4 mm, 100 m/s, C_r 0.9)"] = {
+        "scene": {"shot": {"diameter_mm": 4.0}, "nozzle": {"exit_velocity_m_s": 100.0},
+                  "plate": {"restitution": 0.9}}, "check": "reynolds"}
+    # 0.05 mm: relaxation time ~0.05 s, so 2 m of fall leave exp(-80) of the start; at rest on
+    # the plate in still air it never leaves, so the run ends at its time limit by design
+    matrix["drop from rest in still air (0.05 mm, 2 m)"] = {
+        "scene": {"shot": {"diameter_mm": 0.05}, "physics": {"jet": False},
+                  "nozzle": {"standoff_mm": 2000.0}, "solver": {"max_time_s": 6.0},
+                  "injection": {"initial_states": [[0.0, 2.0, 0.0, 0.0]]}},
+        "check": "terminal", "status": "max_time"}
+    matrix["head-on pair at equal speed (still air)"] = {
+        "scene": {"physics": {"jet": False},
+                  "injection": {"initial_states": [[-0.01, 0.05, 20.0, 0.0],
+                                                   [0.01, 0.05, -20.0, 0.0]]}},
+        "check": "head_on"}
+    matrix["force-free elastic cluster 2D"] = {"scene": _force_free_cluster(2),
+                                               "check": "force_free"}
+    matrix["force-free elastic cluster 3D"] = {"scene": _force_free_cluster(3),
+                                               "check": "force_free"}
+    return matrix
+
+
+CI_SUBSET = ("corner d=0.5 D=6.4 H=60 C_R=0.9 v=47.78", "corner d=3.35 D=15.9 H=180 C_R=0.1 v=7.78",
+             "0.1 mm shots", "restitution 0.01", "ten times the mass flow",
+             "Re above 35000 (4 mm, 100 m/s, C_r 0.9)",
+             "drop from rest in still air (0.05 mm, 2 m)",
+             "head-on pair at equal speed (still air)",
+             "force-free elastic cluster 2D", "force-free elastic cluster 3D")
+
+
+def _coords(frame: pd.DataFrame, dimension: int, suffix: str = "") -> np.ndarray:
+    names = ("x", "y", "z") if dimension == 3 else ("x", "z")
+    return frame[[f"{n}{suffix}" for n in names]].to_numpy()
+
+
+def _velocities(frame: pd.DataFrame, dimension: int, suffix: str = "") -> np.ndarray:
+    names = ("vx", "vy", "vz") if dimension == 3 else ("vx", "vz")
+    return frame[[f"{n}{suffix}" for n in names]].to_numpy()
+
+
+def standard_errors(result) -> dict[str, float]:
+    """Statistical error of a run's headline metrics from its own per-shot spread:
+    sqrt(N) sd(per-shot value) for totals, sd / sqrt(n) for means over first impacts."""
+    im = result.impacts
+    n = max(int(result.metrics["shots"]), 1)
+    first = im[im["first"]]
+    per_shot = lambda values: values.groupby(im.shot).sum().reindex(range(n), fill_value=0.0)  # noqa: E731
+    out = {}
+    k = len(first)
+    out["first_impact_velocity_m_s"] = (float(first.vz.std(ddof=1) / math.sqrt(k)) if k > 1
+                                        else 0.0)
+    out["energy_to_plate_J"] = float(math.sqrt(n) * per_shot(im.energy_transferred).std(ddof=0))
+    out["plate_impacts"] = float(math.sqrt(n) * per_shot(im.shot * 0 + 1.0).std(ddof=0))
+    if k > 3:
+        x = first.x.to_numpy() * 1e3
+        s2 = x.var(ddof=1)
+        m4 = np.mean((x - x.mean()) ** 4)
+        out["impact_spread_mm"] = float(math.sqrt(max(m4 - s2 * s2, 0.0) / (4 * s2 * k))
+                                        if s2 > 0 else 0.0)
+    else:
+        out["impact_spread_mm"] = 0.0
+    c = result.collisions
+    if c is not None and len(c):
+        counts = (pd.concat([c.shot_i, c.shot_j]).value_counts()
+                  .reindex(range(n), fill_value=0).astype(float))
+        out["shot_collisions"] = float(math.sqrt(n) * counts.std(ddof=0) / 2)
+    else:
+        out["shot_collisions"] = 0.0
+    return out
+
+
+def _check(checks: dict, invariant: str, ok: bool, detail: str) -> None:
+    """Record an invariant's outcome; a later failure of the same invariant keeps the first."""
+    if invariant not in checks or checks[invariant][0]:
+        checks[invariant] = (bool(ok), detail)
+
+
+def check_invariants(result, halved=None, expect_status: str = "success"
+                     ) -> dict[str, tuple[bool, str]]:
+    """invariant -> (passed, detail) for one run (and its run at half the step).
+
+    expect_status: "max_time" for a scene that cannot end (a shot at rest on a frictionless
+    plate in still air stays there)."""
+    from doe.runner import UNDEFINED_WHEN_EMPTY
+
+    sc = result.scene
+    dim, d, mass = sc.dimension, sc.shot_diameter, sc.shot_mass
+    checks: dict[str, tuple[bool, str]] = {}
+
+    bad = [k for k, v in result.metrics.items()
+           if not math.isfinite(v) and not (k in UNDEFINED_WHEN_EMPTY and math.isnan(v))]
+    tables = {"impacts": result.impacts, "collisions": result.collisions,
+              "trajectories": result.trajectories}
+    bad += [name for name, t in tables.items()
+            if t is not None and len(t) and not np.isfinite(t.to_numpy(float)).all()]
+    _check(checks, "finite", not bad, "non-finite: " + ", ".join(bad) if bad else "all finite")
+
+    path = result.trajectories
+    if path is not None and len(path):
+        lowest = float(path.z.min())
+        _check(checks, "above_plate", lowest >= 0.5 * d * (1 - 1e-12),
+               f"lowest centre {lowest / (0.5 * d):.15g} d/2")
+        _check(checks, "no_overlap", *_overlaps(path, dim, d, sc.standoff, sc.step))
+
+    c = result.collisions
+    if c is not None and len(c):
+        _check(checks, "elastic_collisions", *_collide_recorded(c, dim, mass,
+                                                                 sc.shot_restitution))
+    im = result.impacts
+    if im is not None and len(im):
+        normal = 0.5 * mass * im.vz.to_numpy() ** 2
+        expected = np.where(im.resting, normal, normal * (1 - sc.restitution**2))
+        got = im.energy_transferred.to_numpy()
+        worst = float(np.max(np.abs(got - expected) / np.maximum(normal, 1e-300)))
+        faults = {"transferred < 0": int(np.sum(got < 0)),
+                  "transferred > normal energy": int(np.sum(got > normal * (1 + 1e-12))),
+                  "mismatch > 1e-12": int(np.sum(np.abs(got - expected) > 1e-12 * normal)),
+                  "impact moving away from the plate (vz > 0)": int(np.sum(im.vz.to_numpy()
+                                                                           > 0)),
+                  "ke < transferred": int(np.sum(im.ke.to_numpy() < got * (1 - 1e-12)))}
+        bad = {k: v for k, v in faults.items() if v}
+        detail = f"{len(im)} impacts, worst relative mismatch {worst:.1e}"
+        if bad:
+            away = im[im.vz > 0]
+            detail += "; " + ", ".join(f"{v} {k}" for k, v in bad.items())
+            if len(away):
+                detail += (f" (largest vz {away.vz.max():.2g} m/s, shot {int(away.shot.iloc[0])}"
+                           f" at t = {away.t.iloc[0]:.6g} s, resting {bool(away.resting.iloc[0])})")
+        _check(checks, "plate_energy", not bad, detail)
+
+    if halved is not None:
+        _check(checks, "step_halving", *_step_halving(result, halved))
+
+    limit = any("events-per-step limit" in w for w in result.warnings)
+    ok = result.status == expect_status and not limit
+    detail = result.status + ("; events-per-step limit hit" if limit else "")
+    _check(checks, "run_ends", ok, detail + f"; {result.metrics['simulated_time_s']:.3g} s "
+                                            f"simulated, {result.timings['total']:.2f} s wall")
+    if result.timings["total"] > STALL_SECONDS:
+        _check(checks, "run_ends", False, f"stall: {result.timings['total']:.0f} s wall")
+    return checks
+
+
+def _overlaps(path: pd.DataFrame, dim: int, d: float, standoff: float, step: float
+              ) -> tuple[bool, str]:
+    """Pairs closer than d (1 - tolerance) at a recorded time; how many involve a shot born at
+    the nozzle within the last step (the nozzle placing a shot on one still at the exit)."""
+    from scipy.spatial import cKDTree
+
+    worst, where, count, newborn = 1.0, None, 0, 0
+    limit = d * (1 - OVERLAP_TOLERANCE)
+    birth = path.groupby("shot").t.min()
+    for t, frame in path.groupby("t", sort=False):
+        if len(frame) < 2:
+            continue
+        xyz = _coords(frame, dim)
+        pairs = cKDTree(xyz).query_pairs(limit, output_type="ndarray")
+        if len(pairs):
+            gaps = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1) / d
+            count += len(pairs)
+            shots = frame.shot.to_numpy()[pairs]
+            young = (t - birth.reindex(shots.ravel()).to_numpy().reshape(shots.shape)
+                     <= step * (1 + 1e-9)).any(axis=1)
+            newborn += int(young.sum())
+            if gaps.min() < worst:
+                worst, where = float(gaps.min()), float(t)
+    if count == 0:
+        return True, f"no pair closer than d (1 - {OVERLAP_TOLERANCE:g})"
+    return False, (f"{count} overlapping pairs at recorded times, {newborn} of them with a shot "
+                   f"born at the nozzle within the step before; closest {worst:.4g} d at "
+                   f"t = {where:.6g} s")
+
+
+def _collide_recorded(c: pd.DataFrame, dim: int, mass: float, e: float,
+                      seed: int = 0) -> tuple[bool, str]:
+    """solver.contacts.collide applied to every recorded collision's incoming velocities, along
+    a random line of centres on which the pair approaches: momentum (and energy when e = 1)."""
+    from solver.contacts import collide
+
+    rng = np.random.default_rng(seed)
+    vi, vj = _velocities(c, dim, "_i"), _velocities(c, dim, "_j")
+    worst_p = worst_e = 0.0
+    for a, b in zip(vi, vj, strict=True):
+        vel = np.zeros((2, 3))
+        vel[0, :dim], vel[1, :dim] = a, b
+        n = np.zeros(3)
+        n[:dim] = rng.normal(size=dim)
+        n /= np.linalg.norm(n)
+        if (vel[0] - vel[1]) @ n < 0:
+            n = -n
+        before = vel.copy()
+        collide(vel, 0, 1, n[0], n[1], n[2], mass, mass, e)
+        scale = np.abs(before).sum()
+        worst_p = max(worst_p, float(np.abs(vel.sum(0) - before.sum(0)).max() / scale))
+        if e == 1.0:
+            ke0 = float((before**2).sum())
+            worst_e = max(worst_e, abs(float((vel**2).sum()) - ke0) / ke0)
+    ok = worst_p < CONSERVATION_TOLERANCE and worst_e < CONSERVATION_TOLERANCE
+    return ok, f"{len(c)} collisions re-resolved: momentum {worst_p:.1e}, energy {worst_e:.1e}"
+
+
+def _step_halving(result, halved) -> tuple[bool, str]:
+    se_a, se_b = standard_errors(result), standard_errors(halved)
+    worst, parts, ok = 0.0, [], True
+    for name, se in se_a.items():
+        a, b = result.metrics[name], halved.metrics[name]
+        if math.isnan(a) and math.isnan(b):
+            continue
+        allowed = STEP_HALVING_SIGMAS * math.hypot(se, se_b[name]) + STEP_HALVING_FLOOR * abs(b)
+        ratio = abs(a - b) / allowed if allowed > 0 else (0.0 if a == b else math.inf)
+        worst = max(worst, ratio)
+        if not ratio <= 1.0:
+            ok = False
+            parts.append(f"{name} {a:.6g} vs {b:.6g} (allowed {allowed:.3g})")
+    return ok, ("; ".join(parts) if parts else f"worst |change| / allowed {worst:.2f}")
+
+
+def _scene_check(kind: str, result) -> tuple[bool, str]:
+    sc = result.scene
+    if kind == "terminal":
+        v = _terminal_velocity(sc.shot_diameter, sc.shot_density)
+        got = -float(result.impacts.vz.iloc[0])
+        err = abs(got / v - 1)
+        return err < 1e-6, f"impact speed {got:.9g} m/s, analytic terminal {v:.9g} (rel {err:.1e})"
+    if kind == "head_on":
+        c, path = result.collisions, result.trajectories
+        ok = len(c) == 1 and abs(c.x.iloc[0]) < 1e-12 and c.vx_i.iloc[0] == -c.vx_j.iloc[0]
+        ok = ok and c.vz_i.iloc[0] == c.vz_j.iloc[0]
+        a = path[path.shot == 0].set_index("t")
+        b = path[path.shot == 1].set_index("t")
+        both = a.index.intersection(b.index)
+        mirror = float(max((a.x[both] + b.x[both]).abs().max(),
+                           (a.z[both] - b.z[both]).abs().max()))
+        ok = ok and len(both) > 10 and mirror < 1e-12
+        return ok, (f"{len(c)} collision at x = {c.x.iloc[0]:.2e} m with mirrored incoming "
+                    f"velocities; the paths mirror to {mirror:.1e} m over {len(both)} steps")
+    if kind == "reynolds":
+        ok = any("Reynolds number reached" in w for w in result.warnings)
+        return ok, "Newton-regime warning " + ("given" if ok else "missing: Re < 35000")
+    if kind == "force_free":
+        return _force_free_conservation(result)
+    raise ValueError(kind)
+
+
+def _force_free_conservation(result) -> tuple[bool, str]:
+    """Per collision, from the event logs alone: without forces, a shot's velocity after an
+    event is its velocity before its next one (a plate impact reverses vz exactly, C_r = 1)."""
+    dim = result.scene.dimension
+    c, im = result.collisions, result.impacts
+    events = []  # (t, order, shot, incoming velocity, collision row or -1)
+    for row, rec in enumerate(c.itertuples(index=False)):
+        vi, vj = _velocities(c.iloc[[row]], dim, "_i")[0], _velocities(c.iloc[[row]], dim, "_j")[0]
+        events.append((rec.t, 0, rec.shot_i, vi, row))
+        events.append((rec.t, 0, rec.shot_j, vj, row))
+    for rec_v, rec in zip(_velocities(im, dim), im.itertuples(index=False), strict=True):
+        events.append((rec.t, 1, rec.shot, rec_v, -1))
+    events.sort(key=lambda e: (e[0], e[1]))
+    following: dict[tuple[int, int], np.ndarray] = {}
+    last: dict[int, tuple[float, int]] = {}
+    for t, _, shot, v, row in events:
+        if shot in last:
+            prev_t, prev_row = last[shot]
+            if prev_row >= 0 and t > prev_t:
+                following[prev_row, shot] = v
+        last[shot] = (t, row)
+    worst_p = worst_e = 0.0
+    checked = 0
+    for row in range(len(c)):
+        i, j = int(c.shot_i.iloc[row]), int(c.shot_j.iloc[row])
+        if (row, i) not in following or (row, j) not in following:
+            continue
+        before = np.stack([_velocities(c.iloc[[row]], dim, "_i")[0],
+                           _velocities(c.iloc[[row]], dim, "_j")[0]])
+        after = np.stack([following[row, i], following[row, j]])
+        worst_p = max(worst_p, float(np.abs(after.sum(0) - before.sum(0)).max()
+                                     / np.abs(before).sum()))
+        worst_e = max(worst_e, abs(float((after**2).sum() / (before**2).sum()) - 1))
+        checked += 1
+    ok = checked > 10 and worst_p < CONSERVATION_TOLERANCE and worst_e < CONSERVATION_TOLERANCE
+    return ok, (f"{checked} of {len(c)} collisions checked from the logs: momentum "
+                f"{worst_p:.1e}, energy {worst_e:.1e} relative")
+
+
+def check_scene(name: str, entry: Mapping) -> dict:
+    """Run one matrix scene (all shots' trajectories recorded) and its half-step twin; returns
+    a row: name, passed, failed invariants, details, seconds."""
+    start = time.perf_counter()
+    scene = entry["scene"]
+    probe = simulate(_merge(scene, {"outputs": {"trajectories": 0, "events": False,
+                                                "histograms": False}}))
+    shots = int(probe.metrics["shots"])
+    full = _merge(scene, {"outputs": {"trajectories": shots, "events": True}})
+    result = simulate(full)
+    step = result.scene.step * 1e6
+    halved = simulate(_merge(scene, {"solver": {"step_us": step / 2}}))
+    checks = check_invariants(result, halved, entry.get("status", "success"))
+    if entry.get("check"):
+        try:
+            outcome = _scene_check(entry["check"], result)
+        except Exception as error:  # a check that cannot even be evaluated has failed
+            outcome = (False, f"{type(error).__name__}: {error}")
+        _check(checks, "scene_check", *outcome)
+    failed = [k for k, (ok, _) in checks.items() if not ok]
+    return {"scene": name, "passed": not failed, "failed": ", ".join(failed),
+            "details": " | ".join(f"{k}: {detail}" for k, (_, detail) in checks.items()
+                                  if k in failed) or "; ".join(
+                f"{k}: {detail}" for k, (_, detail) in checks.items()),
+            "checks": {k: {"passed": ok, "detail": detail} for k, (ok, detail) in checks.items()},
+            "shots": shots, "warnings": result.warnings,
+            "seconds": time.perf_counter() - start}
+
+
+def _check_job(item):
+    return check_scene(*item)
+
+
+def run_stability(names=None, workers: int = 2) -> list[dict]:
+    matrix = stability_matrix()
+    names = list(matrix) if names is None else list(names)
+    return _map(_check_job, [(n, matrix[n]) for n in names], workers)
+
+
+def write_stability(out_dir: Path, workers: int = 2, names=None) -> Path:
+    """Run the matrix; write ``stability.csv``, ``stability.json`` (every invariant's detail)
+    and ``stability.md`` (returned)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = run_stability(names, workers)
+    (out_dir / "stability.json").write_text(json.dumps(rows, indent=1, default=str) + "\n")
+    table = pd.DataFrame([{k: r[k] for k in ("scene", "passed", "failed", "seconds", "details")}
+                          for r in rows])
+    table.to_csv(out_dir / "stability.csv", index=False)
+    passed = int(table.passed.sum())
+    md = ["# Stability matrix (`peen-doe verify stability`)", "",
+          f"{passed} of {len(table)} scenes pass every invariant.", "", "Invariants:", ""]
+    md += [f"- `{k}`: {v}" for k, v in INVARIANTS.items()]
+    md += ["", _markdown(table, ".2f"), ""]
+    path = out_dir / "stability.md"
+    path.write_text("\n".join(md) + "\n")
     return path
