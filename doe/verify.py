@@ -206,13 +206,15 @@ SINGLE_SHOT_CASES = {"still air": {"physics": {"jet": False}}, "through the jet"
 
 def single_shot_convergence(shots: int = 12, steps=SHOT_STEPS_US, integrators=("kdk", "euler"),
                             cases=tuple(SINGLE_SHOT_CASES), workers: int = 2,
-                            repeats: int = 3) -> pd.DataFrame:
+                            repeats: int = 3, table: tuple[int, int] | None = None
+                            ) -> pd.DataFrame:
     """Error of single shots against :func:`reference_impact`, per case, integrator and step.
 
     The first ``shots`` shots of the reference scene's nozzle are injected at t = 0 with shot-
     shot collisions off, so each flies alone. Errors are rms over the shots: normal impact
     velocity [m/s], impact position x [m] and energy transferred (relative). ``seconds`` is the
-    median wall time of the run of all the shots.
+    median wall time of the run of all the shots. ``table``: (nr, nz) of the flow table instead
+    of the default 512 x 256 (whose interpolation error floors the errors at ~3e-6 m/s).
     """
     from solver.scene import load_scene
 
@@ -228,7 +230,8 @@ def single_shot_convergence(shots: int = 12, steps=SHOT_STEPS_US, integrators=("
         ref_energy = 0.5 * mass * ref_vz**2 * (1 - 0.5**2)
         for integrator, step in itertools.product(integrators, steps):
             scene = _with_step(base, step, integrator=integrator)
-            res = simulate(scene)
+            with (flow_table_resolution(*table) if table else contextlib.nullcontext()):
+                res = simulate(scene)
             first = res.impacts[res.impacts["first"]].sort_values("shot")
             index = first.shot.to_numpy()
             if len(index) != shots:
@@ -441,7 +444,7 @@ def statistics_study(levels=SHOTS_LEVELS, replicates: int = 12, seed: int = 2026
     """The study behind the statistics curve: the reference scene at each shots-per-run level,
     ``replicates`` seeds each."""
     return {"name": "verify_statistics", "base": {"dimension": 2},
-            "factors": {"shots": {"path": "shots", "levels": list(levels)}},
+            "factors": {"N": {"path": "shots", "levels": list(levels)}},
             "design": {"type": "full_factorial"}, "replicates": replicates, "seed": seed}
 
 
@@ -458,7 +461,7 @@ def statistics_convergence(out_dir: Path, levels=SHOTS_LEVELS, replicates: int =
     runs["collisions_per_shot"] = runs.shot_collisions / runs.shots
     runs["impacts_per_shot"] = runs.plate_impacts / runs.shots
     rows = []
-    for shots, part in runs.groupby("shots"):
+    for shots, part in runs.groupby("N"):
         row = {"shots": int(shots), "replicates": len(part),
                "seconds_per_run": float(part.wall_time_s.median())}
         for m in STAT_METRICS:
@@ -736,8 +739,8 @@ def stability_matrix() -> dict[str, dict]:
     for levels in itertools.product((0, 1), repeat=5):
         flat = {path: TABLE2_LOW_HIGH[path][i] for path, i in zip(TABLE2_LOW_HIGH, levels,
                                                                   strict=True)}
-        name = "corner " + " ".join(f"{p.split('.')[-1].split('_')[0][:4]}={v:g}"
-                                    for p, v in flat.items())
+        name = "corner " + " ".join(f"{label}={v:g}" for label, v in
+                                    zip(("d", "D", "H", "C_R", "v"), flat.values(), strict=True))
         matrix[name] = {"scene": _merge(TABLE2_BASE, _nested(flat)), "check": None}
     weak = {"seed": 458761563, "shot": {"diameter_mm": 0.5}, "plate": {"restitution": 0.1},
             "nozzle": {"diameter_mm": 6.4, "standoff_mm": 60.0, "exit_velocity_m_s": 7.78}}
@@ -777,7 +780,7 @@ def stability_matrix() -> dict[str, dict]:
     return matrix
 
 
-CI_SUBSET = ("corner d=0.5 D=6.4 H=60 C_R=0.9 v=47.78", "corner d=3.35 D=15.9 H=180 C_R=0.1 v=7.78",
+CI_SUBSET = ("corner d=0.5 D=6.4 H=60 C_R=0.9 v=47.78", "corner d=3.35 D=6.4 H=180 C_R=0.1 v=7.78",
              "0.1 mm shots", "restitution 0.01", "ten times the mass flow",
              "Re above 35000 (4 mm, 100 m/s, C_r 0.9)",
              "drop from rest in still air (0.05 mm, 2 m)",

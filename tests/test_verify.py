@@ -1,0 +1,166 @@
+"""The CI subset of `peen-doe verify`: observed orders against solve_ivp, the flow's error curves,
+the 1/sqrt(N) statistics, the stability invariants on a subset of the matrix, and checkers that
+do catch a violation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from doe import verify
+from doe.cli import main
+from solver import simulate
+from solver.flow import build_flow_table, jet_velocity, table_error
+
+
+def test_reference_matches_the_analytic_terminal_velocity():
+    # the independent reference itself: a 0.05 mm shot dropped 2 m in still air lands at the
+    # force balance's speed (relaxation time 0.05 s, ~80 of them: exp(-80) of the start left)
+    scene = {"shot": {"diameter_mm": 0.05}, "physics": {"jet": False},
+             "nozzle": {"standoff_mm": 2000.0}}
+    hit = verify.reference_impact(scene, [0.0, 2.0, 0.0, 0.0])
+    # (rtol 1e-10 per step, accumulated over ~80 relaxation times: 2e-9 measured)
+    assert -hit["vz"] == pytest.approx(verify._terminal_velocity(0.05e-3), rel=1e-8)
+
+
+@pytest.mark.parametrize("integrator", ["kdk", "euler"])
+def test_single_shots_in_still_air_converge_at_the_integrators_order(integrator):
+    table = verify.single_shot_convergence(
+        shots=3, steps=(25.0, 50.0, 100.0, 200.0, 400.0), integrators=(integrator,),
+        cases=("still air",), workers=1, repeats=1)
+    orders = verify.orders_table(table, ("impact_velocity_error_m_s", "impact_position_error_m"))
+    # least squares over a 16x range of steps; the error's phase within a step scatters single
+    # ratios, not the slope: within 0.3 of the order (measured 2.0-2.2 and 1.00)
+    for observed in orders.observed:
+        assert abs(observed - verify.EXPECTED_ORDER[integrator]) < 0.3, orders
+
+
+def test_single_shots_through_the_jet_reach_second_order_below_25_us():
+    # through the jet kdk's impact velocity error falls only ~h^1.3 at 100-400 us (the
+    # stagnation layer above the plate, ~1 mm, is crossed within one step) and ~h^2 once the
+    # step resolves it; a 2048 x 1024 table keeps the interpolation floor (~3e-6 m/s at the
+    # default 512 x 256) below the errors measured here
+    table = verify.single_shot_convergence(
+        shots=12, steps=(6.25, 12.5, 25.0, 200.0), integrators=("kdk",),
+        cases=("through the jet",), workers=2, repeats=1, table=(2048, 1024))
+    part = table.sort_values("step_us")
+    fine = verify.observed_order(part.step_us[:3], part.impact_velocity_error_m_s[:3])
+    assert fine > 1.6, part  # measured 1.77
+    # positions converge at second order throughout (measured 1.8 over 6.25-200 us)
+    assert verify.observed_order(part.step_us, part.impact_position_error_m) > 1.6, part
+    default = part[part.step_us == 200.0].impact_velocity_error_m_s.iloc[0]
+    assert default < 2e-3  # m/s, of ~28 (measured 6.5e-4)
+
+
+def test_flow_table_error_falls_at_second_order_with_resolution():
+    args = verify._table_args({})
+    errors = [table_error(build_flow_table(*args, nr=nr, nz=nz), samples=1500)["max"]
+              for nr, nz in ((128, 64), (256, 128), (512, 256))]
+    order = verify.observed_order([1, 0.5, 0.25], errors)
+    assert 1.6 < order < 2.4, errors  # bilinear interpolation: 2
+    assert errors[-1] < 3e-4  # the default's documented bound (W_c)
+
+
+def test_default_series_terms_are_converged_and_the_plain_sum_is_not():
+    k, r_max, z_min, _ = verify._table_args({})
+    rng = np.random.default_rng(1)
+    r, z = rng.uniform(0, r_max, 400), rng.uniform(z_min, z_min + 1.0, 400)
+    reference = np.array(jet_velocity(r, z, k, 6000))
+    smooth = np.array(jet_velocity(r, z, k, 300))
+    plain = np.array(jet_velocity(r, z, k, 300, taper=0.0))
+    assert np.abs(smooth - reference).max() < 1e-12
+    assert np.abs(plain - reference).max() > 1e-4
+
+
+def test_replicate_spread_falls_as_one_over_root_shots_and_matches_the_run_errors():
+    seeds = range(16)
+    runs = {n: [simulate({"shots": n, "seed": s}) for s in seeds] for n in (50, 800)}
+    sd = {n: np.std([r.metrics["energy_per_shot_J"] for r in rs], ddof=1)
+          for n, rs in runs.items()}
+    # expected ratio sqrt(16) = 4; with 16 replicates each sd is uncertain by ~18 %, so the ratio
+    # lies in [1.8, 8.8] at 3 sigma
+    assert 1.8 < sd[50] / sd[800] < 8.8, sd
+    # the per-run standard error the step-halving invariant uses is conservative: elastic
+    # collisions move energy from one shot to another, so shots' energies anticorrelate and
+    # the replicate spread is below the independent-shots estimate (measured 2.1x); it must
+    # not be below the spread (16 replicates: sd uncertain by 18 %)
+    per_run = np.mean([verify.standard_errors(r)["energy_to_plate_J"] for r in runs[800]])
+    spread = np.std([r.metrics["energy_to_plate_J"] for r in runs[800]], ddof=1)
+    assert 0.7 < per_run / spread < 4.0, (per_run, spread)
+
+
+def test_sizing_inverts_the_interval_formula():
+    shots = np.array([100, 400, 1600])
+    table = pd.DataFrame({"shots": shots})
+    for m in verify.STAT_METRICS:
+        table[f"{m}_mean"] = 2.0
+        table[f"{m}_sd"] = 3.0 / np.sqrt(shots)
+    size = verify.sizing(table, target_relative=0.01)
+    # 1.96 * 3 / sqrt(N R) = 0.02  ->  N R = (1.96 * 3 / 0.02)^2
+    expected = (1.959964 * 3 / 0.02) ** 2
+    assert np.allclose(size["shots_x_replicates_for_0.01"], expected, rtol=1e-6)
+    assert verify.spread_exponents(table)["energy_per_shot_J"] == pytest.approx(-0.5)
+
+
+@pytest.mark.parametrize("name", verify.CI_SUBSET)
+def test_stability_subset_passes_every_invariant(name):
+    row = verify.check_scene(name, verify.stability_matrix()[name])
+    assert row["passed"], row["details"]
+    assert set(row["checks"]) >= {"finite", "run_ends", "step_halving"}
+
+
+KNOWN_FAILURES = {
+    # kernel.py: a cluster of 0.5 mm shots resting against each other and the plate
+    "corner d=0.5 D=6.4 H=60 C_R=0.1 v=7.78, seed 458761563": "run_ends",
+    # the nozzle places a 3.35 mm shot on one still at the 6.4 mm exit
+    "corner d=3.35 D=6.4 H=60 C_R=0.1 v=7.78": "no_overlap",
+    # a plate contact recorded with the instantaneous vz > 0 (moving away from the plate)
+    "corner d=3.35 D=15.9 H=180 C_R=0.1 v=7.78": "plate_energy",
+}
+
+
+@pytest.mark.parametrize("name", list(KNOWN_FAILURES))
+@pytest.mark.xfail(strict=True, reason="solver failures reported to the solver author; "
+                                       "strict: this fails once the solver is fixed")
+def test_known_solver_failures_are_still_caught(name):
+    row = verify.check_scene(name, verify.stability_matrix()[name])
+    assert KNOWN_FAILURES[name] not in row["failed"].split(", "), row["details"]
+
+
+def test_the_checkers_catch_each_violation():
+    scene = {"shots": 40, "outputs": {"trajectories": 40}}
+    result = simulate(scene)
+    assert not [k for k, (ok, _) in verify.check_invariants(result).items() if not ok]
+    d = result.scene.shot_diameter
+    broken = simulate(scene)
+    path = broken.trajectories
+    first = path.index[0]
+    twin = path.loc[[first]].assign(shot=999, x=path.x[first] + 0.5 * d)  # overlaps shot 0
+    broken.trajectories = pd.concat([path, twin], ignore_index=True)
+    broken.trajectories.loc[5, "z"] = 0.49 * d  # below the plate
+    broken.impacts.loc[0, "energy_transferred"] *= 1.0 + 1e-9
+    broken.metrics["energy_to_plate_J"] = math.inf
+    checks = verify.check_invariants(broken)
+    failed = {k for k, (ok, _) in checks.items() if not ok}
+    assert failed == {"finite", "above_plate", "no_overlap", "plate_energy"}, checks
+    # step halving: a metric moved by 10 standard errors is caught
+    moved = simulate(scene)
+    moved.metrics["first_impact_velocity_m_s"] += (
+        10 * verify.standard_errors(moved)["first_impact_velocity_m_s"])
+    assert not verify._step_halving(result, moved)[0]
+    assert verify._step_halving(result, simulate(scene))[0]
+
+
+def test_verify_stability_command(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(verify, "CI_SUBSET", ("head-on pair at equal speed (still air)",
+                                              "force-free elastic cluster 2D"))
+    assert main(["verify", "stability", "--quick", "--workers", "1", "--out",
+                 str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 scenes pass" in out
+    table = pd.read_csv(tmp_path / "stability.csv")
+    assert table.passed.all() and len(table) == 2
+    assert "Invariants" in (tmp_path / "stability.md").read_text()
