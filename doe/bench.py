@@ -1,41 +1,178 @@
-"""Benchmarks of the solver, run on demand (``peen-doe bench``); never timed in unit tests.
+"""Benchmarks of the solver and the study runner, run on demand (``peen-doe bench``).
 
-Medians of repeated runs, because the machines are shared and noisy; JIT warm-up is measured in
-fresh processes, once with an empty numba cache (cold) and once with the cache it left (cached).
+Never timed in unit tests. The machines are shared and noisy, so every figure is a median of
+repeated runs, and every ratio compares runs interleaved in the same invocation (variant A, B,
+C, then A, B, C again ...), so that a change of load hits all of them alike.
+
+Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.md`` (+ csv, png);
+``summary.md`` gathers the latest of every part:
+
+* ``scene``: shots/s per core and particle-steps/s, reference scene 2D and 3D, default accuracy.
+* ``switches``: the reference scene with each physics piece or output switched off, the cost of
+  one shot in flight per step, and the breakdown of where a shot-step's time goes.
+* ``scaling``: kernel cost per step against the mean shots in flight (1e2 to 1e5, dense jets
+  made by raising the emission rate), with and without shot-shot collisions; log-log slope.
+* ``study``: a 40-run study of the reference scene on 1 and 2 workers.
+* ``warmup``: JIT warm-up of a fresh process, cold (empty numba cache) and cached.
+* ``baseline``: each shot integrated by scipy's ``solve_ivp`` with the series flow, collisions
+  ignored (the paper's Matlab approach), side by side with the solver.
+* ``large`` (opt-in, minutes): a 3D scene of 1e6 shots at Table 1's 5 kg/min, and the peak
+  memory of 1e4, 1e5 and 1e6 shots.
+* ``sobol`` (opt-in, minutes): a 3072-run Sobol study over Table 2 (N = 256, second order).
 """
 
 from __future__ import annotations
 
+import datetime
+import json
+import math
 import os
+import platform
+import resource
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
 
 from solver import simulate
 
 REFERENCE = {"dimension": 2, "shots": 250, "seed": 1}
+REFERENCE_3D = {**REFERENCE, "dimension": 3}
+PARTS = ("scene", "switches", "scaling", "study", "warmup", "baseline", "large", "sobol")
+DEFAULT_PARTS = ("scene", "switches", "scaling", "study", "warmup", "baseline")
+OPT_IN = ("large", "sobol")
+# Mean residence time of a shot in the reference scene (emission to leaving): a jet at rate
+# target / RESIDENCE has about `target` shots in flight in its steady state.
+RESIDENCE_S = {2: 0.011, 3: 0.012}
+SCALING_TARGETS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
+SCALING_TIME_S = 0.04  # simulated time of a scaling run: ramp-up plus ~3 residence times
+SHOTS_PER_S_TARGET = 1e5
+LARGE_SHOTS = (10_000, 100_000, 1_000_000)
+LARGE_TARGET_S = 120.0
+SOBOL_TARGET_S = 600.0
+STUDY_RATIO_TARGET = 1.8
+
+
+def _with(scene: Mapping, **sections: Mapping) -> dict:
+    """A copy of scene with the given sections updated (physics={...}, outputs={...}, ...)."""
+    out = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in scene.items()}
+    for name, values in sections.items():
+        out[name] = {**out.get(name, {}), **values}
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Timing helpers
+# --------------------------------------------------------------------------------------------
+
+
+def interleaved(scenes: Mapping[str, Mapping], repeats: int = 5) -> dict[str, dict]:
+    """Time simulate() on each scene, after one warm-up call each, interleaving the repeats.
+
+    Returns per label: medians of the total and kernel wall times, the spread of the totals,
+    the metrics of the last run and the derived rates (per core: one process, one thread).
+    """
+    for scene in scenes.values():
+        simulate(scene)
+    totals = {label: [] for label in scenes}
+    kernels = {label: [] for label in scenes}
+    last = {}
+    for _ in range(repeats):
+        for label, scene in scenes.items():
+            start = time.perf_counter()
+            result = simulate(scene)
+            totals[label].append(time.perf_counter() - start)
+            kernels[label].append(result.timings["kernel"])
+            last[label] = result
+    out = {}
+    for label in scenes:
+        total = statistics.median(totals[label])
+        kernel = statistics.median(kernels[label])
+        m = last[label].metrics
+        out[label] = {
+            "seconds": total,
+            "kernel_s": kernel,
+            "spread": (max(totals[label]) - min(totals[label])) / total,
+            "shots": m["shots"],
+            "steps": m["steps"],
+            "shot_steps": m["shot_steps"],
+            "in_flight": m["shot_steps"] / max(m["steps"], 1.0),
+            "shot_collisions": m["shot_collisions"],
+            "shots_per_s": m["shots"] / total,
+            "shot_steps_per_s": m["shot_steps"] / kernel,
+            "ns_per_shot_step": kernel / max(m["shot_steps"], 1.0) * 1e9,
+            "us_per_step": kernel / max(m["steps"], 1.0) * 1e6,
+            "repeats": repeats,
+        }
+    return out
 
 
 def scene_speed(scene: Mapping, repeats: int = 7) -> dict[str, float]:
     """Median wall time of simulate(scene) after one warm-up call, and the rates it implies."""
-    simulate(scene)
-    times, result = [], None
-    for _ in range(repeats):
+    return interleaved({"scene": scene}, repeats)["scene"]
+
+
+def _python_child(task: str, payload: Mapping, timeout: float | None) -> tuple[list[dict], bool]:
+    """Run ``_child(task, payload)`` in a fresh interpreter; its JSON lines, and whether it
+    finished before the timeout (the lines printed before a timeout are kept)."""
+    code = "import sys, json; from doe.bench import _child; _child(sys.argv[1], sys.argv[2])"
+    cmd = [sys.executable, "-c", code, task, json.dumps(payload)]
+    try:
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        out, finished = run.stdout, True
+        if run.returncode != 0:
+            raise RuntimeError(f"bench child {task} failed:\n{run.stderr[-3000:]}")
+    except subprocess.TimeoutExpired as expired:
+        out, finished = expired.stdout or "", False
+        if isinstance(out, bytes):
+            out = out.decode(errors="replace")
+    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    return rows, finished
+
+
+def _child(task: str, payload_json: str) -> None:
+    """Entry point of the measurement subprocesses (one JSON line per measurement)."""
+    payload = json.loads(payload_json)
+    if task == "scaling":
+        simulate(payload["warm"])  # compile / load this specialisation first
+        scene = payload["scene"]
+        kernels, totals, result = [], [], None
+        start_all = time.perf_counter()
+        for _ in range(payload["repeats"]):
+            start = time.perf_counter()
+            result = simulate(scene)
+            totals.append(time.perf_counter() - start)
+            kernels.append(result.timings["kernel"])
+            if time.perf_counter() - start_all > payload["budget_s"]:
+                break
+        m = result.metrics
+        print(json.dumps({"kernel_s": statistics.median(kernels), "kernel_all": kernels,
+                          "total_s": statistics.median(totals), "steps": m["steps"],
+                          "shot_steps": m["shot_steps"], "shots": m["shots"],
+                          "shot_collisions": m["shot_collisions"],
+                          "plate_impacts": m["plate_impacts"]}), flush=True)
+    elif task == "memory":
+        simulate(payload["warm"])
+        rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         start = time.perf_counter()
-        result = simulate(scene)
-        times.append(time.perf_counter() - start)
-    median = statistics.median(times)
-    m = result.metrics
-    return {
-        "seconds": median,
-        "shots_per_s": m["shots"] / median,
-        "shot_steps_per_s": m["shot_steps"] / median,
-        "shot_steps": m["shot_steps"],
-        "spread": (max(times) - min(times)) / median,
-    }
+        result = simulate(payload["scene"])
+        total = time.perf_counter() - start
+        m = result.metrics
+        print(json.dumps({"total_s": total, "kernel_s": result.timings["kernel"],
+                          "rss_before_mb": rss_before / 1024.0,
+                          "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+                          / 1024.0, "shots": m["shots"], "steps": m["steps"],
+                          "shot_steps": m["shot_steps"], "status": result.status,
+                          "shot_collisions": m["shot_collisions"],
+                          "energy_to_plate_J": m["energy_to_plate_J"]}), flush=True)
+    else:
+        raise ValueError(f"unknown bench child task {task!r}")
 
 
 def jit_warmup() -> dict[str, float]:
@@ -53,23 +190,735 @@ def jit_warmup() -> dict[str, float]:
     return out
 
 
-def report(repeats: int = 7) -> str:
-    """The figures the README quotes, as a markdown table."""
-    rows = []
-    for label, scene in [
-        ("reference 2D (Table 1, 250 shots)", REFERENCE),
-        ("reference 3D", {**REFERENCE, "dimension": 3}),
-        ("2D, no shot-shot collisions", {**REFERENCE, "physics": {"shot_collisions": False}}),
-        ("2D, no drag", {**REFERENCE, "physics": {"drag": False}}),
-        ("2D, no events or histograms",
-         {**REFERENCE, "outputs": {"events": False, "histograms": False}}),
-    ]:
-        s = scene_speed(scene, repeats)
-        rows.append(f"| {label} | {s['seconds'] * 1e3:.1f} ms | {s['shots_per_s']:.3g} | "
-                    f"{s['shot_steps_per_s']:.3g} | {s['spread']:.0%} |")
-    warm = jit_warmup()
-    lines = ["| scene | time per scene (median) | shots/s (1 core) | shot-steps/s | "
-             "spread (max-min)/median |", "|---|---|---|---|---|", *rows, "",
-             f"JIT warm-up of a fresh process (import + 1-shot scene): cold {warm['cold']:.1f} s, "
-             f"cached {warm['cached']:.2f} s"]
+# --------------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Section:
+    """One part's outcome: a markdown body, its rows (written as csv) and figure paths."""
+
+    part: str
+    title: str
+    body: str
+    rows: list[dict] = field(default_factory=list)
+    figures: list[Path] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def _ms(seconds: float) -> str:
+    return f"{seconds * 1e3:.1f} ms" if seconds < 10 else f"{seconds:.1f} s"
+
+
+def _verdict(ok: bool) -> str:
+    return "**met**" if ok else "**not met**"
+
+
+def scene_part(repeats: int = 7, shots: int = 250) -> Section:
+    """Shots/s per core and particle-steps/s of the reference scene, 2D and 3D."""
+    scenes = {"reference 2D (Table 1)": {**REFERENCE, "shots": shots},
+              "reference 3D (Table 1)": {**REFERENCE_3D, "shots": shots},
+              "reference 2D, events and histograms off":
+                  _with({**REFERENCE, "shots": shots}, outputs={"events": False,
+                                                                "histograms": False}),
+              "reference 3D, events and histograms off":
+                  _with({**REFERENCE_3D, "shots": shots}, outputs={"events": False,
+                                                                   "histograms": False})}
+    got = interleaved(scenes, repeats)
+    rows, table = [], []
+    for label, s in got.items():
+        rows.append({"scene": label, **s})
+        table.append([label, int(s["shots"]), _ms(s["seconds"]), _ms(s["kernel_s"]),
+                      f"{s['shots_per_s']:.3g}", f"{s['shot_steps_per_s']:.3g}",
+                      f"{s['in_flight']:.0f}", f"{s['spread']:.0%}"])
+    best2d = got["reference 2D (Table 1)"]["shots_per_s"]
+    body = "\n".join([
+        f"Default accuracy (kdk, step 200 us: first-impact velocity 1e-5 relative, "
+        f"`peen-doe verify convergence`); medians of {repeats} interleaved runs after a "
+        f"warm-up run; one process, one thread (per core).",
+        "",
+        _table(["scene", "shots", "time per scene", "of it kernel", "shots/s per core",
+                "shot-steps/s (kernel)", "mean shots in flight", "spread (max-min)/median"],
+               table),
+        "",
+        f"Target 1e5 shots/s per core on the reference scene: {_verdict(best2d >= 1e5)} "
+        f"({best2d:.3g} shots/s, {best2d / SHOTS_PER_S_TARGET:.2f} of the target). "
+        f"'time per scene' is the whole simulate() call (scene check, flow table from its "
+        f"cache, nozzle sampling, result building); 'kernel' is the time loop alone.",
+    ])
+    return Section("scene", "Reference scene: shots per second per core", body, rows)
+
+
+def switches_part(repeats: int = 7, shots: int = 250) -> Section:
+    """The reference scene with each piece switched off, one shot in flight, the breakdown."""
+    ref = {**REFERENCE, "shots": shots}
+    quiet = {"events": False, "histograms": False}
+    scenes = {
+        "full (reference 2D)": ref,
+        "no shot-shot collisions": _with(ref, physics={"shot_collisions": False}),
+        "still air (jet off)": _with(ref, physics={"jet": False}),
+        "no drag": _with(ref, physics={"drag": False}),
+        "no events": _with(ref, outputs={"events": False}),
+        "no histograms": _with(ref, outputs={"histograms": False}),
+        "no events, no histograms": _with(ref, outputs=quiet),
+        "trajectories of 100 shots on": _with(ref, outputs={"trajectories": 100}),
+        "no collisions, no events, no histograms":
+            _with(ref, physics={"shot_collisions": False}, outputs=quiet),
+        "no collisions, still air, no outputs":
+            _with(ref, physics={"shot_collisions": False, "jet": False}, outputs=quiet),
+        "no collisions, no drag, no outputs (ballistic)":
+            _with(ref, physics={"shot_collisions": False, "drag": False}, outputs=quiet),
+        # one shot at a time (20 shots/s): the fixed cost of a step
+        "1 shot in flight (full physics)": _with({**REFERENCE, "shots": 20},
+                                                 nozzle={"rate_shots_s": 20.0}),
+        "1 shot in flight, no collisions, no outputs":
+            _with({**REFERENCE, "shots": 20}, nozzle={"rate_shots_s": 20.0},
+                  physics={"shot_collisions": False}, outputs=quiet),
+    }
+    got = interleaved(scenes, repeats)
+    full = got["full (reference 2D)"]
+    rows, table = [], []
+    for label, s in got.items():
+        saving = 1.0 - s["kernel_s"] / full["kernel_s"]
+        rows.append({"scene": label, **s, "kernel_saving": saving})
+        table.append([label, _ms(s["seconds"]), _ms(s["kernel_s"]), f"{saving:+.0%}",
+                      f"{s['shot_steps']:.0f}", f"{s['ns_per_shot_step']:.0f}",
+                      f"{s['us_per_step']:.1f}", f"{s['spread']:.0%}"])
+    ns = {label: s["ns_per_shot_step"] for label, s in got.items()}
+    nocoll_quiet = ns["no collisions, no events, no histograms"]
+    breakdown = [
+        ("shot-shot contacts (cells, pair times, collisions)",
+         ns["no events, no histograms"] - nocoll_quiet),
+        ("events and histograms (with collisions)",
+         ns["full (reference 2D)"] - ns["no events, no histograms"]),
+        ("air velocity lookup (flow table)",
+         nocoll_quiet - ns["no collisions, still air, no outputs"]),
+        ("drag law (two rates per kick) and exponential update",
+         ns["no collisions, still air, no outputs"]
+         - ns["no collisions, no drag, no outputs (ballistic)"]),
+        ("the rest: drift, plate contacts, the event heap, leaving, gravity kick",
+         ns["no collisions, no drag, no outputs (ballistic)"]),
+    ]
+    total_ns = ns["full (reference 2D)"]
+    one = got["1 shot in flight, no collisions, no outputs"]
+    body = "\n".join([
+        f"Reference 2D scene ({shots} shots) with one piece off at a time; medians of {repeats} "
+        "interleaved runs. 'saving' is the kernel time saved against the full scene (a switched-"
+        "off piece changes the paths too, e.g. without drag shots bounce longer: compare the "
+        "cost per shot-step). 'per step' is kernel time over steps taken.",
+        "",
+        _table(["scene", "time per scene", "kernel", "kernel saving", "shot-steps",
+                "ns per shot-step", "us per step", "spread"], table),
+        "",
+        "Where a shot-step's time goes in the full reference scene (differences of the "
+        "per-shot-step costs above; differences of noisy medians, so small entries can come out "
+        "negative):",
+        "",
+        _table(["piece", "ns per shot-step", "share"],
+               [[name, f"{v:.0f}", f"{v / total_ns:.0%}"] for name, v in breakdown]
+               + [["total (full scene)", f"{total_ns:.0f}", "100%"]]),
+        "",
+        f"Per-step overhead: with one shot in flight a step costs {one['us_per_step']:.2f} us "
+        f"(kernel over steps; no collisions, no outputs), against "
+        f"{full['us_per_step']:.1f} us per step for the full scene's "
+        f"{full['in_flight']:.0f} shots in flight.",
+    ])
+    return Section("switches", "What each piece costs (switches) and where the time goes",
+                   body, rows)
+
+
+def scaling_scene(dimension: int, target: float, collisions: bool,
+                  sim_time: float = SCALING_TIME_S) -> dict:
+    """A dense jet: the reference scene at the emission rate that keeps about `target` shots in
+    flight, cut at `sim_time` (ramp-up plus steady state); events off."""
+    return _with({"dimension": dimension, "shots": 10**9, "seed": 1},
+                 nozzle={"rate_shots_s": target / RESIDENCE_S[dimension]},
+                 solver={"max_time_s": sim_time},
+                 physics={"shot_collisions": collisions}, outputs={"events": False})
+
+
+def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
+                 dimensions: Sequence[int] = (3, 2), point_timeout: float = 90.0,
+                 sim_time: float = SCALING_TIME_S, out_dir: Path | None = None) -> Section:
+    """Kernel cost per step against mean shots in flight, with and without collisions.
+
+    Each point runs in a fresh process (warm-up first) with a timeout; a series stops at its
+    first point that times out. Cost per step = kernel time / steps; mean shots in flight =
+    shot-steps / steps, over the whole run (ramp-up included: for a linear cost c0 + c1 n per
+    step the two averages obey the same line).
+    """
+    rows = []
+    for dimension in dimensions:
+        for collisions in (False, True):
+            series = f"{dimension}D, collisions {'on' if collisions else 'off'}"
+            for target in targets:
+                scene = scaling_scene(dimension, target, collisions, sim_time)
+                warm = _with(scene, solver={"max_time_s": 0.002})
+                got, finished = _python_child(
+                    "scaling", {"scene": scene, "warm": warm, "repeats": repeats,
+                                "budget_s": 0.5 * point_timeout}, point_timeout)
+                if not got:
+                    rows.append({"series": series, "dimension": dimension,
+                                 "collisions": collisions, "target": target,
+                                 "timed_out_s": point_timeout})
+                    break
+                g = got[0]
+                rows.append({"series": series, "dimension": dimension, "collisions": collisions,
+                             "target": target, "rate_shots_s": scene["nozzle"]["rate_shots_s"],
+                             "in_flight": g["shot_steps"] / g["steps"],
+                             "us_per_step": g["kernel_s"] / g["steps"] * 1e6,
+                             "ns_per_shot_step": g["kernel_s"] / g["shot_steps"] * 1e9,
+                             "collisions_per_shot_step": g["shot_collisions"] / g["shot_steps"],
+                             "kernel_s": g["kernel_s"], "repeats": len(g["kernel_all"]),
+                             "steps": g["steps"], "shots": g["shots"]})
+                if not finished:
+                    break
+    fits = _scaling_fits(rows)
+    figures = []
+    if out_dir is not None:
+        figures.append(_scaling_plot(rows, fits, Path(out_dir) / "scaling.png"))
+    table = []
+    for r in rows:
+        if "timed_out_s" in r:
+            table.append([r["series"], f"{r['target']:.0e}", "-", f"> {r['timed_out_s']:.0f} s "
+                          "(timed out; larger sizes skipped)", "-", "-", "-"])
+        else:
+            table.append([r["series"], f"{r['target']:.0e}", f"{r['in_flight']:.3g}",
+                          f"{r['us_per_step']:.3g}", f"{r['ns_per_shot_step']:.0f}",
+                          f"{r['collisions_per_shot_step']:.3g}", r["repeats"]])
+    fit_lines = [f"- {series}: slope {f['slope']:.2f} over {f['points']} points "
+                 f"({f['low']:.3g} to {f['high']:.3g} shots in flight); from 1e3 up: "
+                 + (f"{f['slope_1e3']:.2f}" if f["slope_1e3"] is not None else "n/a")
+                 for series, f in fits.items()]
+    body = "\n".join([
+        f"Dense jets: the reference scene (events off) with the emission rate raised so that "
+        f"about the target number of shots is in flight, cut at {sim_time * 1e3:.0f} ms of "
+        f"simulated time ({sim_time / 200e-6:.0f} steps: ramp-up and steady state). Each point "
+        f"in a fresh process after a warm-up run; median kernel time of up to {repeats} runs "
+        f"(fewer when a run is long). Cost per step = kernel time / steps; shots in flight = "
+        f"shot-steps / steps.",
+        "",
+        _table(["series", "target in flight", "mean in flight", "us per step",
+                "ns per shot-step", "collisions per shot-step", "runs"], table),
+        "",
+        "Log-log slope of the cost per step against the shots in flight (1 is linear):",
+        "",
+        *fit_lines,
+        "",
+        "A raised emission rate at a fixed geometry also raises the density, so with "
+        "collisions on the collisions per shot-step grow with the shots in flight: part of any "
+        "growth beyond slope 1 is physics (more contacts to resolve), the rest is the contact "
+        "search (candidates per shot grow with the density times the cell volume).",
+    ])
+    return Section("scaling", "Cost per step against shots in flight", body, rows, figures)
+
+
+def _scaling_fits(rows: list[dict]) -> dict[str, dict]:
+    fits = {}
+    for series in dict.fromkeys(r["series"] for r in rows):
+        pts = [r for r in rows if r["series"] == series and "in_flight" in r]
+        if len(pts) < 2:
+            continue
+        x = np.log10([r["in_flight"] for r in pts])
+        y = np.log10([r["us_per_step"] for r in pts])
+        slope = float(np.polyfit(x, y, 1)[0])
+        big = [(a, b) for a, b in zip(x, y, strict=True) if a >= 3.0 - 0.1]
+        slope_big = float(np.polyfit(*zip(*big, strict=True), 1)[0]) if len(big) >= 2 else None
+        fits[series] = {"slope": slope, "slope_1e3": slope_big, "points": len(pts),
+                        "low": 10 ** x.min(), "high": 10 ** x.max()}
+    return fits
+
+
+def _scaling_plot(rows: list[dict], fits: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for series in dict.fromkeys(r["series"] for r in rows):
+        pts = [r for r in rows if r["series"] == series and "in_flight" in r]
+        if not pts:
+            continue
+        slope = fits.get(series, {}).get("slope")
+        label = series + (f" (slope {slope:.2f})" if slope is not None else "")
+        ax.loglog([r["in_flight"] for r in pts], [r["us_per_step"] for r in pts], "o-",
+                  label=label)
+    done = [r for r in rows if "in_flight" in r]
+    if done:
+        x0 = min(r["in_flight"] for r in done)
+        x1 = max(r["in_flight"] for r in done)
+        y0 = min(r["us_per_step"] for r in done)
+        ax.loglog([x0, x1], [y0, y0 * x1 / x0], "k:", label="slope 1 (linear)")
+    ax.set_xlabel("mean shots in flight")
+    ax.set_ylabel("kernel time per step [us] (median)")
+    ax.set_title("Cost per step against shots in flight (dense jets)")
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def bench_study(runs_per_level: int = 10, shots: int = 250) -> dict:
+    """A study of 4 x runs_per_level runs of the reference scene (restitution 0.4..0.7)."""
+    return {"name": "bench_study", "base": {"dimension": 2, "shots": shots},
+            "factors": {"C_R": {"path": "plate.restitution", "levels": [0.4, 0.5, 0.6, 0.7]}},
+            "design": {"type": "full_factorial"}, "replicates": runs_per_level, "seed": 1}
+
+
+def study_part(repeats: int = 3, runs_per_level: int = 10, shots: int = 250,
+               workers: Sequence[int] = (1, 2)) -> Section:
+    """Wall time of run_study on 1 and 2 workers, interleaved, and of its runs' phase alone.
+
+    ``model=simulate`` is passed explicitly: run_study then skips the base scene's figures (it
+    writes them only for the default model), which would otherwise be timed too. Workers are
+    forked from this process, which has run the scene already, so they start compiled.
+    """
+    from doe import runner
+    from doe.study import load_study
+
+    spec = bench_study(runs_per_level, shots)
+    study = load_study(spec)
+    simulate(study.runs[0].scene)  # warm this process: the forked workers inherit it
+    walls = {w: [] for w in workers}
+    phases = {w: [] for w in workers}
+    run_times = []
+    for _ in range(repeats):
+        for w in workers:
+            with tempfile.TemporaryDirectory() as tmp:
+                start = time.perf_counter()
+                ds = runner.run_study(study, workers=w, out_dir=tmp, model=simulate,
+                                      progress="off")
+                walls[w].append(time.perf_counter() - start)
+            run_times.extend(float(v) for v in ds["wall_time_s"].values)
+            execute = runner._serial if w == 1 else runner._process_pool
+            start = time.perf_counter()
+            for _run, _record in execute(list(study.runs), simulate, w, None):
+                pass
+            phases[w].append(time.perf_counter() - start)
+    n = len(study.runs)
+    rows, table = [], []
+    for w in workers:
+        wall, phase = statistics.median(walls[w]), statistics.median(phases[w])
+        rows.append({"workers": w, "runs": n, "wall_s": wall, "runs_phase_s": phase,
+                     "runs_per_s": n / wall, "wall_all": walls[w], "phase_all": phases[w]})
+        table.append([w, n, f"{wall:.2f} s", f"{n / wall:.1f}", f"{phase:.2f} s",
+                      f"{n / phase:.1f}"])
+    body_lines = [
+        f"`doe.run_study` on a {n}-run study of the reference scene (restitution 0.4 to 0.7, "
+        f"{runs_per_level} replicates each), fresh output folder each time, base-scene figures "
+        f"skipped; 'runs phase' is the runner's executor alone (no run store, no dataset). "
+        f"Medians of {repeats} interleaved repeats. Median time of one run: "
+        f"{statistics.median(run_times) * 1e3:.1f} ms.",
+        "",
+        _table(["workers", "runs", "wall time", "runs/s", "runs phase", "runs/s (runs phase)"],
+               table),
+    ]
+    if 1 in workers and 2 in workers:
+        ratio = statistics.median(walls[1]) / statistics.median(walls[2])
+        ratio_phase = statistics.median(phases[1]) / statistics.median(phases[2])
+        body_lines += ["", f"Speed-up on 2 workers: {ratio:.2f}x for the whole study, "
+                       f"{ratio_phase:.2f}x for the runs phase (aim >= {STUDY_RATIO_TARGET}x: "
+                       f"{_verdict(ratio >= STUDY_RATIO_TARGET)} for the study). The serial "
+                       f"part (loading the study, writing {n} run records and the netCDF "
+                       f"dataset) and the other engineers' load on the 2 shared cores count "
+                       f"against the ratio."]
+        rows.append({"workers": "ratio", "wall_ratio": ratio, "phase_ratio": ratio_phase})
+    return Section("study", "Study throughput on 1 and 2 workers", "\n".join(body_lines), rows)
+
+
+def warmup_part(repeats: int = 3) -> Section:
+    """JIT warm-up of a fresh process, cold and cached, median of `repeats` fresh caches."""
+    got = [jit_warmup() for _ in range(repeats)]
+    cold = statistics.median(g["cold"] for g in got)
+    cached = statistics.median(g["cached"] for g in got)
+    rows = [{"cold_s": g["cold"], "cached_s": g["cached"]} for g in got]
+    body = (f"A fresh process imports the solver and runs a 1-shot scene: cold (empty numba "
+            f"cache, so it compiles the kernel) {cold:.1f} s, cached {cached:.2f} s (medians of "
+            f"{repeats}, each with a new cache folder). Each other combination of switches "
+            f"compiles on first use (then is cached). A study's workers load the cache, or are "
+            f"forked from a parent that has run the base scene.")
+    return Section("warmup", "JIT warm-up, cold and cached", body, rows)
+
+
+# --------------------------------------------------------------------------------------------
+# The baseline a user would otherwise write: solve_ivp per shot with the series flow
+# --------------------------------------------------------------------------------------------
+
+
+def baseline_shots(scene: Mapping, shots: int, rtol: float = 1e-3, atol: float = 1e-6
+                   ) -> list[dict]:
+    """Integrate eq. (2) for the first `shots` shots of the scene's nozzle with scipy's
+    ``solve_ivp`` (RK45), the air velocity from the series (``solver.flow.jet_velocity``, numpy,
+    one point per right-hand-side call), until the shot reaches the plate; collisions ignored.
+
+    2D integrates (x, z, vx, vz), 3D (x, y, z, vx, vy, vz). Returns per shot: the first-impact
+    time and normal velocity, right-hand-side calls and wall seconds.
+    """
+    from scipy.integrate import solve_ivp
+
+    from solver.drag import drag_rate, effective_gravity, inertia_factor
+    from solver.flow import jet_velocity, required_terms
+    from solver.nozzle import Nozzle
+    from solver.scene import load_scene
+
+    sc = load_scene(scene)
+    nozzle = Nozzle(sc)
+    times, states = nozzle.sample(shots)
+    radius_n = sc.nozzle_radius
+    k, wc = nozzle.k, nozzle.centreline_velocity
+    terms = sc.flow_terms or required_terms(k, sc.half_width / radius_n)
+    factor = inertia_factor(sc.density_ratio, sc.added_mass)
+    g = effective_gravity(sc.gravity, sc.density_ratio, sc.added_mass)
+    d, rho, mu, ratio = sc.shot_diameter, sc.air_density, sc.air_viscosity, sc.density_ratio
+    planar = sc.dimension == 2
+    calls = [0]
+
+    def air(x, y, z):
+        r = math.hypot(x, y)
+        ur, uz = jet_velocity(np.array([r / radius_n]), np.array([max(z, 0.0) / radius_n]), k,
+                              terms)
+        ur, uz = float(ur[0]) * wc, float(uz[0]) * wc
+        if r > 0.0:
+            return ur * x / r, ur * y / r, uz
+        return 0.0, 0.0, uz
+
+    def rhs(t, s):
+        calls[0] += 1
+        if planar:
+            x, z, vx, vz = s
+            y = vy = 0.0
+        else:
+            x, y, z, vx, vy, vz = s
+        fx, fy, fz = air(x, y, z) if sc.jet else (0.0, 0.0, 0.0)
+        wx, wy, wz = fx - vx, fy - vy, fz - vz
+        rate = drag_rate(math.sqrt(wx * wx + wy * wy + wz * wz), d, rho, mu, factor, ratio) \
+            if sc.drag else 0.0
+        ax, ay, az = wx * rate + g[0], wy * rate + g[1], wz * rate + g[2]
+        return [vx, vz, ax, az] if planar else [vx, vy, vz, ax, ay, az]
+
+    zi = 1 if planar else 2
+
+    def plate(t, s):
+        return s[zi] - 0.5 * d
+
+    plate.terminal, plate.direction = True, -1.0
+    out = []
+    for i in range(len(times)):
+        s0 = states[i, [0, 2, 3, 5]] if planar else states[i]
+        calls[0] = 0
+        start = time.perf_counter()
+        sol = solve_ivp(rhs, (0.0, 1.0), s0, method="RK45", rtol=rtol, atol=atol,
+                        events=plate)
+        seconds = time.perf_counter() - start
+        hit = len(sol.t_events[0]) > 0
+        vz = float(sol.y_events[0][0][zi + (2 if planar else 3)]) if hit else math.nan
+        out.append({"shot": i, "t_impact": float(sol.t_events[0][0]) if hit else math.nan,
+                    "vz_impact": vz, "rhs_calls": calls[0], "seconds": seconds})
+    return out
+
+
+def baseline_part(shots: int = 20, repeats: int = 3, solver_shots: int = 250,
+                  dimensions: Sequence[int] = (2, 3),
+                  tolerances: Sequence[tuple[float, float]] = ((1e-3, 1e-6), (1e-6, 1e-9))
+                  ) -> Section:
+    """solve_ivp per shot against the solver, per shot, in the same run (interleaved)."""
+    rows, table = [], []
+    for dimension in dimensions:
+        ref = {**REFERENCE, "dimension": dimension, "shots": solver_shots}
+        nocoll = _with(ref, physics={"shot_collisions": False})
+        first = simulate(nocoll).impacts
+        first = first[first["first"]].set_index("shot")["vz"]
+        base_times = {tol: [] for tol in tolerances}
+        solver_times = {"no collisions": [], "full": []}
+        for scene in (ref, nocoll):
+            simulate(scene)
+        base_rows = {}
+        for _ in range(repeats):
+            for tol in tolerances:
+                got = baseline_shots(ref, shots, *tol)
+                base_times[tol].append(sum(g["seconds"] for g in got) / len(got))
+                base_rows[tol] = got
+            for label, scene in (("no collisions", nocoll), ("full", ref)):
+                start = time.perf_counter()
+                simulate(scene)
+                solver_times[label].append((time.perf_counter() - start) / solver_shots)
+        solver_med = {label: statistics.median(v) for label, v in solver_times.items()}
+        for tol in tolerances:
+            per_shot = statistics.median(base_times[tol])
+            got = base_rows[tol]
+            errors = [abs(g["vz_impact"] - first.get(g["shot"], math.nan)) for g in got]
+            err = max(errors) if errors else math.nan
+            rhs = statistics.median(g["rhs_calls"] for g in got)
+            row = {"dimension": dimension, "rtol": tol[0], "atol": tol[1],
+                   "baseline_s_per_shot": per_shot, "rhs_calls_per_shot": rhs,
+                   "solver_nocoll_s_per_shot": solver_med["no collisions"],
+                   "solver_full_s_per_shot": solver_med["full"],
+                   "ratio_nocoll": per_shot / solver_med["no collisions"],
+                   "ratio_full": per_shot / solver_med["full"],
+                   "max_first_impact_vz_difference": err}
+            rows.append(row)
+            table.append([f"{dimension}D", f"{tol[0]:g} / {tol[1]:g}",
+                          f"{per_shot * 1e3:.2f} ms", f"{rhs:.0f}",
+                          f"{solver_med['no collisions'] * 1e6:.1f} us",
+                          f"{row['ratio_nocoll']:.0f}x",
+                          f"{solver_med['full'] * 1e6:.1f} us", f"{row['ratio_full']:.0f}x",
+                          f"{err:.1e}"])
+    body = "\n".join([
+        f"The baseline: each of the first {shots} shots of the reference scene's nozzle "
+        f"integrated alone by `scipy.integrate.solve_ivp` (RK45; rtol 1e-3 / atol 1e-6 are "
+        f"Matlab ode45's defaults, the paper's approach) with the series flow "
+        f"`solver.flow.jet_velocity` evaluated at one point per right-hand-side call, until it "
+        f"reaches the plate; collisions ignored. The solver's time per shot is its whole "
+        f"{solver_shots}-shot scene (every shot until it leaves: rebounds and sliding "
+        f"included, more than the baseline does) divided by the shots, collisions off (the "
+        f"same physics as the baseline) and on (the full scene). Medians of {repeats} "
+        f"interleaved repeats. The last column checks that both integrate the same model: the "
+        f"largest difference of the first-impact normal velocity between the baseline and the "
+        f"solver (collisions off) over those shots.",
+        "",
+        _table(["scene", "rtol / atol", "solve_ivp per shot", "RHS calls per shot",
+                "solver per shot (no collisions)", "ratio", "solver per shot (full)", "ratio",
+                "max |dv_z| at first impact [m/s]"], table),
+        "",
+        "For orientation (not measured here): LAMMPS's granular chute benchmark runs about "
+        "1.2e7 particle-steps/s per core with soft-sphere contacts; compare the shot-steps/s "
+        "of the `scene` part.",
+    ])
+    return Section("baseline", "Against the baseline a user would write (solve_ivp per shot)",
+                   body, rows)
+
+
+# --------------------------------------------------------------------------------------------
+# Opt-in: the large scene and the Sobol study
+# --------------------------------------------------------------------------------------------
+
+
+def large_scene(shots: int, events: bool = False) -> dict:
+    """Table 1 in 3D (5 kg/min of 1.18 mm shot) with `shots` shots; events only when asked."""
+    return _with({"dimension": 3, "shots": int(shots), "seed": 1}, outputs={"events": events})
+
+
+def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
+               timeout: float = 1800.0) -> Section:
+    """Wall time and peak memory of 3D Table 1 scenes of growing size, each in a fresh process
+    (after a warm-up run of the same specialisation); events off, and on for the middle size."""
+    rows = []
+    cases = [(n, False) for n in shots]
+    if len(shots) > 1:
+        cases.append((shots[len(shots) // 2], True))
+    for n, events in cases:
+        scene = large_scene(n, events)
+        warm = large_scene(10, events)
+        results = []
+        for _ in range(repeats if n < max(shots) or repeats < 3 else max(2, repeats - 1)):
+            got, finished = _python_child("memory", {"scene": scene, "warm": warm}, timeout)
+            if not got:
+                break
+            results.append(got[0])
+        if not results:
+            rows.append({"shots": n, "events": events, "timed_out_s": timeout})
+            continue
+        med = {key: statistics.median(r[key] for r in results)
+               for key in ("total_s", "kernel_s", "peak_rss_mb", "rss_before_mb")}
+        rows.append({"shots": n, "events": events, **med, "repeats": len(results),
+                     "shots_per_s": n / med["total_s"],
+                     "shot_steps_per_s": results[0]["shot_steps"] / med["kernel_s"],
+                     "status": results[0]["status"], "totals": [r["total_s"] for r in results],
+                     "shot_collisions": results[0]["shot_collisions"]})
+    table = []
+    for r in rows:
+        if "timed_out_s" in r:
+            table.append([f"{r['shots']:.0e}", "on" if r["events"] else "off",
+                          f"> {r['timed_out_s']:.0f} s", "-", "-", "-", "-"])
+            continue
+        table.append([f"{r['shots']:.0e}", "on" if r["events"] else "off",
+                      f"{r['total_s']:.1f} s", f"{r['shots_per_s']:.3g}",
+                      f"{r['rss_before_mb']:.0f} MB", f"{r['peak_rss_mb']:.0f} MB",
+                      r["repeats"]])
+    million = [r for r in rows if r["shots"] == max(shots) and not r["events"]
+               and "total_s" in r]
+    verdict = ""
+    if million:
+        m = million[0]
+        verdict = (f"Target: a 3D scene of {max(shots):.0e} shots in under "
+                   f"{LARGE_TARGET_S:.0f} s on 2 cores: {_verdict(m['total_s'] < LARGE_TARGET_S)} "
+                   f"({m['total_s']:.1f} s on one core: a scene runs in one process; the second "
+                   f"core stays idle).")
+    body = "\n".join([
+        "Table 1 in 3D (5 kg/min of 1.18 mm shot, about 12,400 shots/s from the nozzle), "
+        "histograms on, per-shot events off unless marked; each scene in a fresh process after "
+        "a warm-up run; wall time of simulate() and the process's peak resident memory "
+        "(getrusage ru_maxrss), before the scene (after import and warm-up) and at the end. "
+        "Medians of the runs in the last column.",
+        "",
+        _table(["shots", "events", "time per scene", "shots/s", "peak RSS before the scene",
+                "peak RSS after", "runs"], table),
+        "",
+        verdict,
+    ])
+    return Section("large", "A million shots in 3D, and memory against shots", body, rows)
+
+
+def sobol_study(N: int = 256, shots: int = 250, second_order: bool = True) -> dict:
+    """Table 2's factors over their bounds, Saltelli-Sobol, on table2.yaml's base scene."""
+    return {
+        "name": "bench_sobol",
+        "base": {"dimension": 2, "shots": shots, "nozzle": {"rate_shots_s": 1951.5}},
+        "factors": {
+            "d": {"path": "shot.diameter_mm", "bounds": [0.5, 3.35]},
+            "D": {"path": "nozzle.diameter_mm", "bounds": [6.4, 15.9]},
+            "H": {"path": "nozzle.standoff_mm", "bounds": [60, 180]},
+            "C_R": {"path": "plate.restitution", "bounds": [0.1, 0.9]},
+            "v_n": {"path": "nozzle.exit_velocity_m_s", "bounds": [7.78, 47.78]},
+        },
+        "design": {"type": "sobol", "N": N, "calc_second_order": second_order},
+        "replicates": 1,
+        "seed": 2026,
+    }
+
+
+def sobol_part(N: int = 256, shots: int = 250, workers: int = 2, executor: str = "process",
+               progress: str | None = "lines") -> Section:
+    """Wall time of the Sobol study on `workers` workers (one timing: the study is the
+    repetition, thousands of runs), and what bounds it: the slowest runs."""
+    from doe import runner
+    from doe.study import load_study
+
+    study = load_study(sobol_study(N, shots))
+    simulate(study.runs[0].scene)  # forked workers start compiled
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        ds = runner.run_study(study, workers=workers, executor=executor, out_dir=tmp,
+                              model=simulate, progress=progress)
+        wall = time.perf_counter() - start
+    n = len(study.runs)
+    run_times = np.sort(np.asarray(ds["wall_time_s"].values, dtype=float))[::-1]
+    failed = int((ds["status"].values != "success").sum()) if "status" in ds else 0
+    busy = float(run_times.sum())
+    top = max(1, n // 100)
+    values = {name: np.asarray(ds[name].values) for name in ("d", "v_n") if name in ds.coords}
+    slow_idx = np.argsort(np.asarray(ds["wall_time_s"].values, dtype=float))[::-1][:5]
+    slow = ", ".join(
+        f"{float(ds['wall_time_s'].values[i]):.2f} s (" + ", ".join(
+            f"{name} {values[name][i]:.3g}" for name in values) + ")" for i in slow_idx)
+    rows = [{"runs": n, "workers": workers, "wall_s": wall, "runs_per_s": n / wall,
+             "sum_run_s": busy, "median_run_s": float(np.median(run_times)),
+             "slowest_1pc_share": float(run_times[:top].sum() / busy), "failed": failed}]
+    body = "\n".join([
+        f"A {n}-run Saltelli-Sobol study over Table 2's bounds (N = {N}, second order; base "
+        f"scene of table2.yaml: 2D, {shots} shots, 1951.5 shots/s) through `doe.run_study` on "
+        f"{workers} workers ({executor} pool), base-scene figures skipped: one timing (the "
+        f"study is thousands of runs). Its runs' own times: sum {busy:.0f} s, median "
+        f"{np.median(run_times) * 1e3:.1f} ms; the slowest 1 % of the runs take "
+        f"{run_times[:top].sum() / busy:.0%} of it; slowest: {slow}. Failed runs: {failed}.",
+        "",
+        _table(["runs", "workers", "wall time", "runs/s", "sum of run times / workers"],
+               [[n, workers, f"{wall:.1f} s", f"{n / wall:.1f}", f"{busy / workers:.1f} s"]]),
+        "",
+        f"Target: under {SOBOL_TARGET_S:.0f} s on 2 cores: {_verdict(wall < SOBOL_TARGET_S)}.",
+    ])
+    return Section("sobol", "A 3072-run Sobol study over Table 2", body, rows)
+
+
+# --------------------------------------------------------------------------------------------
+# The command
+# --------------------------------------------------------------------------------------------
+
+
+def _environment() -> str:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, check=False).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "solver"], capture_output=True,
+                               text=True, check=False).stdout.strip()
+    except OSError:
+        commit, dirty = "?", ""
+    load = "/".join(f"{v:.2f}" for v in os.getloadavg())
+    import numba
+
+    return (f"{datetime.datetime.now().isoformat(timespec='seconds')}, commit {commit or '?'}"
+            f"{' with uncommitted solver/ changes' if dirty else ''}, {os.cpu_count()} cores, "
+            f"load average {load} (1/5/15 min) at the start, Python "
+            f"{platform.python_version()}, numba {numba.__version__}")
+
+
+def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Section:
+    rep = repeats
+    if part == "scene":
+        return scene_part(rep or (3 if quick else 7))
+    if part == "switches":
+        return switches_part(rep or (3 if quick else 7))
+    if part == "scaling":
+        if quick:
+            return scaling_part(targets=(1e2, 1e3, 1e4), repeats=rep or 1, dimensions=(3,),
+                                point_timeout=30.0, out_dir=out_dir)
+        return scaling_part(repeats=rep or 3, out_dir=out_dir)
+    if part == "study":
+        return study_part(rep or (1 if quick else 3), runs_per_level=10)
+    if part == "warmup":
+        return warmup_part(rep or (1 if quick else 3))
+    if part == "baseline":
+        return baseline_part(shots=5 if quick else 20, repeats=rep or (1 if quick else 3))
+    if part == "large":
+        if quick:
+            return large_part(shots=(10_000, 100_000), repeats=rep or 1)
+        return large_part(repeats=rep or 3)
+    if part == "sobol":
+        return sobol_part(N=32 if quick else 256)
+    raise ValueError(f"unknown bench part {part!r}; parts: {', '.join(PARTS)}")
+
+
+def run_bench(parts: Sequence[str] | None = None, out_dir: str | Path = "results/bench",
+              quick: bool = False, repeats: int | None = None,
+              note: Callable[[str], None] = print) -> Path:
+    """Run the parts (default: all but the opt-in ones), write ``<out>/<part>.md`` (+ .csv,
+    figures) and ``<out>/summary.md`` with the latest of every part. Returns summary's path."""
+    import pandas as pd
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    parts = list(parts or DEFAULT_PARTS)
+    command = "peen-doe bench" + (" --quick" if quick else "") + (
+        f" --repeats {repeats}" if repeats else "") + (
+        "" if parts == list(DEFAULT_PARTS) else " " + " ".join(f"--only {p}" for p in parts))
+    for part in parts:
+        env = _environment()
+        note(f"bench {part} ...")
+        start = time.perf_counter()
+        section = _run_part(part, quick, repeats, out_dir)
+        section.seconds = time.perf_counter() - start
+        load = "/".join(f"{v:.2f}" for v in os.getloadavg())
+        figs = "".join(f"\n\n![{p.stem}]({p.name})" for p in section.figures)
+        text = (f"## {section.title}\n\n_`{command}` (part `{part}`{', quick' if quick else ''})"
+                f": {env}; load {load} at the end; the part took {section.seconds:.0f} s._\n\n"
+                f"{section.body}{figs}\n")
+        (out_dir / f"{part}.md").write_text(text)
+        if section.rows:
+            pd.DataFrame(section.rows).to_csv(out_dir / f"{part}.csv", index=False)
+        note(text)
+    summary = ["# peen-doe bench", "",
+               "Medians of repeated runs on a shared machine; each section says how and when it "
+               "was measured. Regenerate a part with `peen-doe bench --only PART`.", ""]
+    for part in PARTS:
+        path = out_dir / f"{part}.md"
+        if path.exists():
+            summary += [path.read_text(), ""]
+    target = out_dir / "summary.md"
+    target.write_text("\n".join(summary))
+    return target
+
+
+def report(repeats: int = 7) -> str:
+    """The scene and switches tables as markdown (the first ``peen-doe bench``'s output)."""
+    return "\n\n".join(s.body for s in (scene_part(repeats), switches_part(repeats)))

@@ -135,18 +135,34 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _add_bench(subparsers: argparse._SubParsersAction) -> None:
+    from doe.bench import DEFAULT_PARTS, OPT_IN, PARTS
+
     parser = subparsers.add_parser(
-        "bench", help="measure the solver's speed (medians of repeated runs) and JIT warm-up",
-        description="Time the reference scene and its variants after JIT warm-up (medians), and "
-                    "the warm-up of a fresh process, cold and cached; prints a markdown table.")
-    parser.add_argument("--repeats", type=int, default=7, help="runs per median (default 7)")
+        "bench", help="measure speed (medians of repeated runs): scenes, scaling, switches, "
+                      "studies, JIT warm-up, the solve_ivp baseline; results/bench/",
+        description="Benchmarks of the solver and the study runner, medians of repeated runs "
+                    "interleaved in one invocation. Writes <out>/<part>.md (+ csv, plots) and "
+                    "<out>/summary.md (the latest of every part) and prints each part. "
+                    f"Default parts: {', '.join(DEFAULT_PARTS)}; opt-in (minutes each): "
+                    f"{', '.join(OPT_IN)}.")
+    parser.add_argument("--only", action="append", choices=PARTS, metavar="PART",
+                        help=f"run only this part (repeatable): {', '.join(PARTS)}")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer repeats and smaller sizes (a smoke run, not for the README)")
+    parser.add_argument("--repeats", type=int, help="runs per median (default: per part)")
+    parser.add_argument("--out", type=Path, default=Path("results") / "bench",
+                        help="output folder (default: results/bench)")
     parser.set_defaults(handler=_bench)
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from doe.bench import report
+    from doe.bench import run_bench
 
-    print(report(args.repeats))
+    if args.repeats is not None and args.repeats < 1:
+        print("error: --repeats must be >= 1", file=sys.stderr)
+        return 2
+    path = run_bench(args.only, args.out, quick=args.quick, repeats=args.repeats)
+    print(f"written: {path} (and one .md/.csv per part beside it)")
     return 0
 
 

@@ -1,0 +1,53 @@
+"""Smoke test: the benchmark parts run on tiny inputs and write their files (no timings)."""
+
+from __future__ import annotations
+
+import math
+
+from doe import bench
+from doe.cli import build_parser
+
+
+def test_scene_switches_baseline_parts_run_on_tiny_inputs():
+    scene = bench.scene_part(repeats=1, shots=5)
+    assert len(scene.rows) == 4 and all(r["seconds"] > 0 for r in scene.rows)
+    switches = bench.switches_part(repeats=1, shots=5)
+    assert "where a shot-step's time goes" in switches.body.lower()
+    base = bench.baseline_part(shots=2, repeats=1, solver_shots=5, dimensions=(2,),
+                               tolerances=((1e-6, 1e-9),))
+    (row,) = base.rows
+    # the baseline integrates the solver's model: same first-impact velocity to the step's error
+    assert row["max_first_impact_vz_difference"] < 0.05
+    assert row["rhs_calls_per_shot"] > 0
+
+
+def test_baseline_reaches_the_plate_in_3d():
+    got = bench.baseline_shots({"dimension": 3, "shots": 2}, 2)
+    assert all(g["vz_impact"] < 0 and math.isfinite(g["t_impact"]) for g in got)
+
+
+def test_scaling_study_large_sobol_and_summary(tmp_path):
+    scaling = bench.scaling_part(targets=(10,), repeats=1, dimensions=(2,),
+                                 point_timeout=120, sim_time=0.004, out_dir=tmp_path)
+    assert [(r["target"], r["collisions"]) for r in scaling.rows] == [(10, False), (10, True)]
+    assert all(r["in_flight"] > 0 for r in scaling.rows)
+    assert (tmp_path / "scaling.png").exists()
+    study = bench.study_part(repeats=1, runs_per_level=1, shots=3)
+    assert study.rows[-1]["workers"] == "ratio"
+    large = bench.large_part(shots=(20, 40), repeats=1)
+    assert [(r["shots"], r["events"]) for r in large.rows] == [(20, False), (40, False),
+                                                               (40, True)]
+    assert all(r["peak_rss_mb"] > 0 for r in large.rows)
+    sobol = bench.sobol_part(N=2, shots=3, workers=1, progress="off")
+    assert sobol.rows[0]["runs"] == 2 * (2 * 5 + 2)
+
+
+def test_run_bench_writes_summary_and_cli_parses(tmp_path, monkeypatch):
+    monkeypatch.setattr(bench, "_run_part", lambda part, quick, repeats, out: bench.Section(
+        part, f"title {part}", "body", [{"x": 1}]))
+    path = bench.run_bench(["scene", "large"], tmp_path, note=lambda text: None)
+    text = path.read_text()
+    assert "title scene" in text and "title large" in text
+    assert (tmp_path / "scene.csv").exists()
+    args = build_parser().parse_args(["bench", "--quick", "--only", "scaling", "--only", "study"])
+    assert args.only == ["scaling", "study"] and args.quick
