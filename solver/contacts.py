@@ -70,12 +70,13 @@ def collide(vel: np.ndarray, i: int, j: int, nx: float, ny: float, nz: float,
 
 
 @nb.njit(cache=True)
-def build_cells(pos: np.ndarray, n: int, cell_size: float, max_cells: int):
-    """Counting sort of the first n shots into a dense grid of cubes of side >= cell_size.
+def build_cells(pos: np.ndarray, n: int, size_x: float, size_y: float, size_z: float,
+                max_cells: int):
+    """Counting sort of the first n shots into a dense grid of boxes of at least the given sides.
 
-    Returns (cell_of, order, start, dims, origin, size): shot i lies in cell cell_of[i]; the shots
-    of cell c are order[start[c]:start[c + 1]]. The side grows when the box would need more
-    than max_cells cells, so memory stays O(n) whatever the spread of the shots.
+    Returns (cell_of, order, start, dims): shot i lies in cell cell_of[i]; the shots of cell c
+    are order[start[c]:start[c + 1]]. The sides grow together when the box would need more than
+    max_cells cells, so memory stays O(n) whatever the spread of the shots.
     """
     lo = np.empty(3)
     hi = np.empty(3)
@@ -88,12 +89,12 @@ def build_cells(pos: np.ndarray, n: int, cell_size: float, max_cells: int):
                 lo[k] = pos[i, k]
             if pos[i, k] > hi[k]:
                 hi[k] = pos[i, k]
-    size = max(cell_size, 1e-12)
+    size = np.array([max(size_x, 1e-12), max(size_y, 1e-12), max(size_z, 1e-12)])
     dims = np.empty(3, dtype=np.int64)
     while True:
         total = 1
         for k in range(3):
-            dims[k] = int((hi[k] - lo[k]) / size) + 1
+            dims[k] = int((hi[k] - lo[k]) / size[k]) + 1
             total *= dims[k]
         if total <= max_cells:
             break
@@ -101,9 +102,9 @@ def build_cells(pos: np.ndarray, n: int, cell_size: float, max_cells: int):
     cell_of = np.empty(n, dtype=np.int64)
     start = np.zeros(total + 1, dtype=np.int64)
     for i in range(n):
-        cx = int((pos[i, 0] - lo[0]) / size)
-        cy = int((pos[i, 1] - lo[1]) / size)
-        cz = int((pos[i, 2] - lo[2]) / size)
+        cx = int((pos[i, 0] - lo[0]) / size[0])
+        cy = int((pos[i, 1] - lo[1]) / size[1])
+        cz = int((pos[i, 2] - lo[2]) / size[2])
         c = (cx * dims[1] + cy) * dims[2] + cz
         cell_of[i] = c
         start[c + 1] += 1

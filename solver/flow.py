@@ -434,7 +434,7 @@ def build_flow_table(
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def interpolate(table: tuple, r: float, z: float) -> tuple[float, float]:
     """(u_r, u_z) in W_c units at (r, z) in nozzle radii: bilinear in (r, s) on the table.
 

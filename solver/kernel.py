@@ -34,12 +34,13 @@ from solver.contacts import (
 )
 from solver.drag import drag_rate, relax_factor
 from solver.flow import interpolate
-from solver.queue import pop, push
+from solver.queue import grow, pop, push
 
 # kernel return codes
 DONE, TIME_LIMIT, NEED_ROOM, NEED_SHOTS = 0, 1, 2, 3
 
 SPEED_MARGIN = 1.25  # the cell reach assumes no shot speeds up by more than this within a drift
+AXIS_FLOOR = 0.25  # each axis' speed bound is at least this share of the largest speed
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 
 Params = namedtuple("Params", [
@@ -86,74 +87,105 @@ def grow_state(state: State, capacity: int) -> State:
 
 
 @nb.njit(cache=True, inline="always")
-def kick(pos, vel, accel, resting, i, h, p, flow, drag, counters):
-    """Advance shot i's velocity over h > 0 at its fixed position: drag, gravity, added mass."""
-    vx = vel[i, 0]
-    vy = vel[i, 1]
-    vz = vel[i, 2]
-    if drag is not None:
-        fx = 0.0
-        fy = 0.0
-        fz = 0.0
-        if flow is not None:
-            x = pos[i, 0]
-            y = pos[i, 1]
-            r = math.sqrt(x * x + y * y)
-            ur, uz = interpolate(flow, r * p.inv_nozzle_radius, pos[i, 2] * p.inv_nozzle_radius)
-            fz = uz * p.centreline_velocity
-            if r > 0.0:
-                scale = ur * p.centreline_velocity / r
-                fx = scale * x
-                fy = scale * y
-        wx = fx - vx
-        wy = fy - vy
-        wz = fz - vz
-        slip = math.sqrt(wx * wx + wy * wy + wz * wz)
-        reynolds = drag.air_density * slip * drag.diameter / drag.air_viscosity
-        if reynolds > counters[M.MAX_REYNOLDS]:
-            counters[M.MAX_REYNOLDS] = reynolds
-        rate = drag_rate(slip, drag.diameter, drag.air_density, drag.air_viscosity,
-                         drag.inertia_factor, drag.density_ratio)
-        if p.order == 2:  # midpoint rate: second order in the slip's change over the kick
-            phi = relax_factor(rate, 0.5 * h)
-            mx = wx - (wx * rate + p.gx) * phi
-            my = wy - (wy * rate + p.gy) * phi
-            mz = wz - (wz * rate + p.gz) * phi
-            rate = drag_rate(math.sqrt(mx * mx + my * my + mz * mz), drag.diameter,
-                             drag.air_density, drag.air_viscosity, drag.inertia_factor,
-                             drag.density_ratio)
-        phi = relax_factor(rate, h)
-        vx += (wx * rate + p.gx) * phi
-        vy += (wy * rate + p.gy) * phi
-        vz += (wz * rate + p.gz) * phi
-    else:
-        vx += p.gx * h
-        vy += p.gy * h
-        vz += p.gz * h
-    if resting[i]:
-        if vz > 0.0:  # the air lifts it off the plate
-            resting[i] = False
-        else:  # the plate's normal force
-            vz = 0.0
-    accel[i, 0] = (vx - vel[i, 0]) / h
-    accel[i, 1] = (vy - vel[i, 1]) / h
-    accel[i, 2] = (vz - vel[i, 2]) / h
-    vel[i, 0] = vx
-    vel[i, 1] = vy
-    vel[i, 2] = vz
+def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, counters):
+    """(w, 1/tau): the air's velocity relative to the shot, and the drag's relaxation rate."""
+    if drag is None:
+        return 0.0, 0.0, 0.0, 0.0
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    if flow is not None:
+        r = math.sqrt(x * x + y * y)
+        ur, uz = interpolate(flow, r * p.inv_nozzle_radius, z * p.inv_nozzle_radius)
+        fz = uz * p.centreline_velocity
+        if r > 0.0:
+            scale = ur * p.centreline_velocity / r
+            fx = scale * x
+            fy = scale * y
+    wx = fx - vx
+    wy = fy - vy
+    wz = fz - vz
+    slip = math.sqrt(wx * wx + wy * wy + wz * wz)
+    reynolds = drag.air_density * slip * drag.diameter / drag.air_viscosity
+    if reynolds > counters[M.MAX_REYNOLDS]:
+        counters[M.MAX_REYNOLDS] = reynolds
+    return wx, wy, wz, drag_rate(slip, drag.diameter, drag.air_density, drag.air_viscosity,
+                                 drag.inertia_factor, drag.density_ratio)
+
+
+@nb.njit(cache=True, inline="always")
+def kicked(x, y, z, vx, vy, vz, h, p, flow, drag, counters):
+    """The velocity after a kick of h at the fixed position (x, y, z): drag, gravity, added mass,
+    by the exponential update of drag.relax_factor (stable however stiff the drag)."""
+    wx, wy, wz, rate = slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, counters)
+    if drag is not None and p.order == 2:  # the rate at the midpoint: second order
+        phi = relax_factor(rate, 0.5 * h)
+        mx = wx - (wx * rate + p.gx) * phi
+        my = wy - (wy * rate + p.gy) * phi
+        mz = wz - (wz * rate + p.gz) * phi
+        rate = drag_rate(math.sqrt(mx * mx + my * my + mz * mz), drag.diameter,
+                         drag.air_density, drag.air_viscosity, drag.inertia_factor,
+                         drag.density_ratio)
+    phi = relax_factor(rate, h)
+    return (vx + (wx * rate + p.gx) * phi, vy + (wy * rate + p.gy) * phi,
+            vz + (wz * rate + p.gz) * phi)
 
 
 @nb.njit(cache=True)
-def to_instant(vel, accel, sync, k, t, h, p):
-    """Drift velocity -> instantaneous velocity at drift time t.
+def kick(pos, vel, accel, resting, sync, first, last, h, end_of_step, p, flow, drag, counters):
+    """Kick shots first..last-1 at their positions, by h; or, at the end of a step, by what the
+    step still owes each shot and the next step's first (half) kick.
+
+    One call covers a whole range: numba reference-counts array arguments at every call, which
+    per shot would cost more than the kick itself.
+    """
+    for i in range(first, last):
+        length = h
+        if end_of_step and p.order == 2:
+            length = 0.5 * (h - sync[i]) + 0.5 * h
+        vx, vy, vz = kicked(pos[i, 0], pos[i, 1], pos[i, 2], vel[i, 0], vel[i, 1], vel[i, 2],
+                            length, p, flow, drag, counters)
+        if resting[i]:
+            if vz > 0.0:  # the air lifts it off the plate
+                resting[i] = False
+            else:  # the plate's normal force
+                vz = 0.0
+        accel[i, 0] = (vx - vel[i, 0]) / length
+        accel[i, 1] = (vy - vel[i, 1]) / length
+        accel[i, 2] = (vz - vel[i, 2]) / length
+        vel[i, 0] = vx
+        vel[i, 1] = vy
+        vel[i, 2] = vz
+        if end_of_step:
+            sync[i] = 0.0
+
+
+@nb.njit(cache=True)
+def to_instant(pos, vel, accel, sync, k, t, h, p, flow, drag, counters):
+    """Drift velocity -> instantaneous velocity of shot k at drift time t (it is at pos[k]).
 
     The drift velocity is the velocity at the shot's last sync point plus a kick of
-    w (h - sync), w = 1/2 (kdk) or 1 (euler); the shot has lived t - sync since.
+    w (h - sync), w = 1/2 (kdk) or 1 (euler). kdk integrates from the sync point to t by the
+    trapezoidal rule between the acceleration there and at the contact point: second order
+    even where the air changes across a layer thinner than one step (the plate's stagnation
+    layer). Euler: the acceleration at the sync point, first order.
     """
     w = 0.5 if p.order == 2 else 1.0
-    lag = t - sync[k] - w * (h - sync[k])
-    for c in range(3):
-        vel[k, c] += accel[k, c] * lag
+    lived = t - sync[k]
+    vx = vel[k, 0] - accel[k, 0] * w * (h - sync[k])  # the velocity at the sync point
+    vy = vel[k, 1] - accel[k, 1] * w * (h - sync[k])
+    vz = vel[k, 2] - accel[k, 2] * w * (h - sync[k])
+    ax, ay, az = accel[k, 0], accel[k, 1], accel[k, 2]
+    if p.order == 2 and lived > 0.0:
+        px, py, pz = vx + ax * lived, vy + ay * lived, vz + az * lived  # predictor
+        wx, wy, wz, rate = slip_and_rate(pos[k, 0], pos[k, 1], pos[k, 2], px, py, pz, p, flow,
+                                         drag, counters)
+        ax = 0.5 * (ax + wx * rate + p.gx)
+        ay = 0.5 * (ay + wy * rate + p.gy)
+        az = 0.5 * (az + wz * rate + p.gz)
+    vel[k, 0] = vx + ax * lived
+    vel[k, 1] = vy + ay * lived
+    vel[k, 2] = vz + az * lived
 
 
 @nb.njit(cache=True)
@@ -162,8 +194,8 @@ def from_instant(pos, vel, accel, resting, sync, k, t, h, p, flow, drag, counter
     the kick of the remaining time at the contact point, so a contact costs no order."""
     sync[k] = t
     if h > t:
-        kick(pos, vel, accel, resting, k, (0.5 if p.order == 2 else 1.0) * (h - t), p, flow,
-             drag, counters)
+        kick(pos, vel, accel, resting, sync, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t),
+             False, p, flow, drag, counters)
 
 
 @nb.njit(cache=True, inline="always")
@@ -177,24 +209,25 @@ def advance(pos, vel, local_time, i, t):
         local_time[i] = t
 
 
-@nb.njit(cache=True, inline="always")
-def schedule(pos, vel, local_time, version, i, h, p, contacts, cell_of, order, start, dims,
-             times, ints, size, later_only):
-    """Queue shot i's next plate contact and its contacts with neighbours within the drift.
-
-    later_only: pair i only with j > i (the initial pass, so each pair is queued once).
-    Returns the (possibly grown) queue arrays. Arrays are passed one by one, not in a tuple:
-    numba reference-counts every array of a tuple argument at each call.
+@nb.njit(cache=True)
+def schedule(pos, vel, local_time, version, first, last, h, p, contacts, cell_of, order, start,
+             dims, times, ints, size, later_only):
+    """Queue the next plate contact of shots first..last-1, and their contacts with neighbours,
+    within the drift. later_only: pair shot i only with j > i (the initial pass, so each pair is
+    queued once). A range per call, arrays one by one: numba reference-counts array arguments
+    at every call.
     """
-    t_plate = local_time[i] + plate_time_of_impact(pos[i, 2], vel[i, 2], p.radius)
-    if t_plate < h:
-        times, ints = push(times, ints, size, t_plate, i, -1, version[i], 0)
-    if contacts is not None:
+    contact = 2.0 * p.radius
+    for i in range(first, last):
+        t_plate = local_time[i] + plate_time_of_impact(pos[i, 2], vel[i, 2], p.radius)
+        if t_plate < h:
+            push(times, ints, size, t_plate, i, -1, version[i], 0)
+        if contacts is None:
+            continue
         c = cell_of[i]
         cz = c % dims[2]
         cy = (c // dims[2]) % dims[1]
         cx = c // (dims[2] * dims[1])
-        contact = 2.0 * p.radius
         for ax in range(max(cx - 1, 0), min(cx + 2, dims[0])):
             for ay in range(max(cy - 1, 0), min(cy + 2, dims[1])):
                 for az in range(max(cz - 1, 0), min(cz + 2, dims[2])):
@@ -213,9 +246,7 @@ def schedule(pos, vel, local_time, version, i, h, p, contacts, cell_of, order, s
                             dx, dy, dz, vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1],
                             vel[j, 2] - vel[i, 2], contact)
                         if hit < h:
-                            times, ints = push(times, ints, size, hit, i, j, version[i],
-                                               version[j])
-    return times, ints
+                            push(times, ints, size, hit, i, j, version[i], version[j])
 
 
 @nb.njit(cache=True)
@@ -224,6 +255,11 @@ def plate_impact(pos, vel, resting, impacts, version, shot, i, t, p, counters, h
     """Shot i reaches the plate at time t: restitution, or rest below the rebound speed."""
     pos[i, 2] = p.radius  # on the plate exactly: no centre below d/2 beyond round-off
     vz = vel[i, 2]
+    if vz >= 0.0:  # the straight drift dipped to the plate, the shot itself is already rising:
+        vel[i, 2] = 0.0  # a touch, not an impact; it lifts off at the next kick
+        resting[i] = True
+        version[i] += 1
+        return
     first = impacts[i] == 0
     rebound = -p.restitution * vz
     rests = rebound < p.rest_speed
@@ -280,18 +316,31 @@ def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
     cell_of, order, start, dims = no_cells, no_cells, no_cells, np.ones(3, np.int64)
     while True:
         size[0] = 0
-        speed_max = 0.0
+        # per-axis speed bounds: a pair can only meet within the drift if, on every axis, its
+        # centres start closer than 2r + 2 bound_k (h - start); the jet moves mostly along z,
+        # so cells flat across it hold far fewer candidates than cubes would
+        bx = 0.0
+        by = 0.0
+        bz = 0.0
         for i in range(n):
-            speed_max = max(speed_max, vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
-        bound = SPEED_MARGIN * math.sqrt(speed_max) + 1e-9
+            bx = max(bx, abs(vel[i, 0]))
+            by = max(by, abs(vel[i, 1]))
+            bz = max(bz, abs(vel[i, 2]))
+        floor = AXIS_FLOOR * math.sqrt(bx * bx + by * by + bz * bz)  # keeps restarts rare
+        bx = SPEED_MARGIN * max(bx, floor) + 1e-9
+        by = SPEED_MARGIN * max(by, floor) + 1e-9
+        bz = SPEED_MARGIN * max(bz, floor) + 1e-9
         if contacts is not None:
-            # a pair can only meet within the drift if its centres start closer than this
-            reach = 2.0 * p.radius + 2.0 * bound * (h - start_time)
-            cell_of, order, start, dims = build_cells(pos, n, reach,
-                                                      contacts.max_cells_per_shot * n + 64)
-        for i in range(n):
-            times, ints = schedule(pos, vel, local_time, version, i, h, p, contacts, cell_of,
-                                   order, start, dims, times, ints, size, True)
+            span = 2.0 * (h - start_time)
+            cell_of, order, start, dims = build_cells(
+                pos, n, 2.0 * p.radius + bx * span, 2.0 * p.radius + by * span,
+                2.0 * p.radius + bz * span, contacts.max_cells_per_shot * n + 64)
+        schedule(pos, vel, local_time, version, 0, n, h, p, contacts, cell_of, order, start,
+                 dims, times, ints, size, True)
+        if size[1]:  # the queue overflowed: grow it and schedule again
+            times, ints = grow(times, ints)
+            size[1] = 0
+            continue
         restart = -1.0
         events = 0
         while size[0] > 0:
@@ -303,27 +352,29 @@ def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
                 counters[M.EVENT_LIMIT_HITS] += 1.0
                 break
             advance(pos, vel, local_time, i, t)
-            to_instant(vel, accel, sync, i, t, h, p)
+            to_instant(pos, vel, accel, sync, i, t, h, p, flow, drag, counters)
             if j < 0:
                 plate_impact(pos, vel, resting, impacts, version, shot, i, t_step + t, p,
                              counters, hist, ranges, impact_log)
                 from_instant(pos, vel, accel, resting, sync, i, t, h, p, flow, drag, counters)
-                times, ints = schedule(pos, vel, local_time, version, i, h, p, contacts,
-                                       cell_of, order, start, dims, times, ints, size, False)
+                schedule(pos, vel, local_time, version, i, i + 1, h, p, contacts, cell_of, order,
+                         start, dims, times, ints, size, False)
             if contacts is not None:  # (a None test, so numba prunes it without contacts)
                 if j >= 0:
                     advance(pos, vel, local_time, j, t)
-                    to_instant(vel, accel, sync, j, t, h, p)
+                    to_instant(pos, vel, accel, sync, j, t, h, p, flow, drag, counters)
                     shot_collision(pos, vel, resting, version, shot, i, j, t_step + t, p,
                                    contacts, counters, hist, ranges, collision_log)
                     for k in (i, j):
                         from_instant(pos, vel, accel, resting, sync, k, t, h, p, flow, drag,
                                      counters)
-                        times, ints = schedule(pos, vel, local_time, version, k, h, p,
-                                               contacts, cell_of, order, start, dims, times,
-                                               ints, size, False)
-                        if vel[k, 0] ** 2 + vel[k, 1] ** 2 + vel[k, 2] ** 2 > bound * bound:
+                        schedule(pos, vel, local_time, version, k, k + 1, h, p, contacts,
+                                 cell_of, order, start, dims, times, ints, size, False)
+                        if (abs(vel[k, 0]) > bx or abs(vel[k, 1]) > by
+                                or abs(vel[k, 2]) > bz):
                             restart = t  # faster than the cells allow for: re-grid from here
+            if size[1]:  # events were dropped: re-grid from here with a bigger queue
+                restart = t
             if restart >= 0.0:
                 break
         if restart < 0.0:
@@ -331,6 +382,9 @@ def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
         for k in range(n):
             advance(pos, vel, local_time, k, restart)
         start_time = restart
+        if size[1]:
+            times, ints = grow(times, ints)
+            size[1] = 0
     for i in range(n):
         advance(pos, vel, local_time, i, h)
         local_time[i] = 0.0
@@ -371,7 +425,8 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             impacts[n] = 0
             version[n] = 0
             # the (half) kick for the part of this step it lives
-            kick(pos, vel, accel, resting, n, half * (h - born), p, flow, drag, counters)
+            kick(pos, vel, accel, resting, sync, n, n + 1, half * (h - born), False, p, flow,
+                 drag, counters)
             if trajectory_log is not None:
                 if shot[n] < trajectory_shots:
                     trajectory_log.append((float(shot[n]), t + born, pos[n, 0], pos[n, 1],
@@ -422,11 +477,8 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                 impacts[i] = impacts[last]
                 version[i] = version[last]
                 n -= 1
-            else:  # kdk: the rest of this step's half kick, and the next step's first half
-                kick(pos, vel, accel, resting, i, half * (h - sync[i]) + (h - half * h), p,
-                     flow, drag, counters)
-                sync[i] = 0.0
             i -= 1
+        kick(pos, vel, accel, resting, sync, 0, n, h, True, p, flow, drag, counters)
         clock[ACTIVE] = n
         if t >= p.max_time:
             code = TIME_LIMIT

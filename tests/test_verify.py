@@ -112,13 +112,25 @@ def test_stability_subset_passes_every_invariant(name):
     assert set(row["checks"]) >= {"finite", "run_ends", "step_halving"}
 
 
-KNOWN_FAILURES = {
-    # kernel.py: a cluster of 0.5 mm shots resting against each other and the plate
+# scenes that once failed an invariant, kept as regressions
+FIXED = {
+    # a cluster of 0.5 mm shots resting against each other and the plate hit the events-per-step
+    # limit (velocities at contacts rebuilt from a stale acceleration kept it chattering)
     "corner d=0.5 D=6.4 H=60 C_R=0.1 v=7.78, seed 458761563": "run_ends",
+    # a plate contact was recorded with the instantaneous vz > 0 (moving away from the plate)
+    "corner d=3.35 D=15.9 H=180 C_R=0.1 v=7.78": "plate_energy",
+}
+
+
+@pytest.mark.parametrize("name", list(FIXED))
+def test_formerly_failing_scenes_pass_every_invariant(name):
+    row = verify.check_scene(name, verify.stability_matrix()[name])
+    assert row["passed"], row["details"]
+
+
+KNOWN_FAILURES = {
     # the nozzle places a 3.35 mm shot on one still at the 6.4 mm exit
     "corner d=3.35 D=6.4 H=60 C_R=0.1 v=7.78": "no_overlap",
-    # a plate contact recorded with the instantaneous vz > 0 (moving away from the plate)
-    "corner d=3.35 D=15.9 H=180 C_R=0.1 v=7.78": "plate_energy",
 }
 
 
