@@ -13,6 +13,7 @@ import numba as nb
 import numpy as np
 
 NO_HIT = np.inf
+TOUCH_SPEED = 1e-9  # m/s: normal approach below it, at contact, is round-off
 
 
 @nb.njit(cache=True)
@@ -20,14 +21,16 @@ def pair_time_of_impact(dx: float, dy: float, dz: float, ux: float, uy: float, u
                         contact: float) -> float:
     """First s >= 0 with |d + u s| = contact (d: relative position j - i, u: relative velocity).
 
-    Overlapping and approaching pairs collide at once (s = 0); separating pairs never do.
+    Overlapping or touching pairs collide at once (s = 0) if they approach faster than
+    TOUCH_SPEED (a pair left sliding past each other at zero normal speed, up to round-off,
+    does not re-trigger); separating pairs never do.
     """
     b = dx * ux + dy * uy + dz * uz
     if b >= 0.0:
         return NO_HIT
     c = dx * dx + dy * dy + dz * dz - contact * contact
     if c <= 0.0:
-        return 0.0
+        return 0.0 if b < -TOUCH_SPEED * contact else NO_HIT
     a = ux * ux + uy * uy + uz * uz
     disc = b * b - a * c
     if disc < 0.0:

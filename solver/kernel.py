@@ -277,28 +277,40 @@ def plate_impact(pos, vel, resting, impacts, version, shot, i, t, p, counters, h
 
 
 @nb.njit(cache=True)
-def shot_collision(pos, vel, resting, version, shot, i, j, t, p, contacts, counters, hist,
-                   ranges, collision_log):
-    """Shots i and j touch at time t: exchange the normal impulse and book the collision."""
+def shot_collision(pos, vel, accel, resting, sync, version, shot, i, j, t, t_step, h, p, flow,
+                   drag, contacts, counters, hist, ranges, collision_log):
+    """Shots i and j touch at drift time t (both are there): a collision, or a sustained contact.
+
+    A collision exchanges the normal impulse on the instantaneous velocities and is booked.
+    Shots meeting slower than the rebound threshold (resting against each other, or pressed
+    together only by this step's kick) are in sustained contact: the approaching normal part of
+    their drift velocities is removed, which, unlike a bounce, cannot re-trigger at the same
+    instant; these are counted apart, as the plate's resting contacts are.
+    """
     dx = pos[j, 0] - pos[i, 0]
     dy = pos[j, 1] - pos[i, 1]
     dz = pos[j, 2] - pos[i, 2]
     dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dist == 0.0:  # coincident centres: no line of centres, nothing to exchange
         return
+    nx, ny, nz = dx / dist, dy / dist, dz / dist
+    to_instant(pos, vel, accel, sync, i, t, h, p, flow, drag, counters)
+    to_instant(pos, vel, accel, sync, j, t, h, p, flow, drag, counters)
     vxi, vyi, vzi = vel[i, 0], vel[i, 1], vel[i, 2]
     vxj, vyj, vzj = vel[j, 0], vel[j, 1], vel[j, 2]
-    approach = ((vxi - vxj) * dx + (vyi - vyj) * dy + (vzi - vzj) * dz) / dist
-    collide(vel, i, j, dx / dist, dy / dist, dz / dist, p.mass, p.mass, contacts.restitution)
-    if approach < p.rest_speed:
-        # shots resting against each other and the plate touch again every step: resolved,
-        # but, like the plate's resting contacts, not counted as collisions
-        counters[M.SLOW_CONTACTS] += 1.0
-    else:
-        M.record_collision(counters, hist, ranges, collision_log, t,
+    approach = (vxi - vxj) * nx + (vyi - vyj) * ny + (vzi - vzj) * nz
+    bounce = approach >= p.rest_speed
+    if bounce:
+        collide(vel, i, j, nx, ny, nz, p.mass, p.mass, contacts.restitution)
+        M.record_collision(counters, hist, ranges, collision_log, t_step + t,
                            0.5 * (pos[i, 0] + pos[j, 0]), 0.5 * (pos[i, 1] + pos[j, 1]),
                            0.5 * (pos[i, 2] + pos[j, 2]), shot[i], shot[j],
                            vxi, vyi, vzi, vxj, vyj, vzj)
+    from_instant(pos, vel, accel, resting, sync, i, t, h, p, flow, drag, counters)
+    from_instant(pos, vel, accel, resting, sync, j, t, h, p, flow, drag, counters)
+    if not bounce:
+        collide(vel, i, j, nx, ny, nz, p.mass, p.mass, 0.0)
+        counters[M.SLOW_CONTACTS] += 1.0
     for k in (i, j):
         if vel[k, 2] != 0.0:
             resting[k] = False
@@ -352,8 +364,8 @@ def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
                 counters[M.EVENT_LIMIT_HITS] += 1.0
                 break
             advance(pos, vel, local_time, i, t)
-            to_instant(pos, vel, accel, sync, i, t, h, p, flow, drag, counters)
             if j < 0:
+                to_instant(pos, vel, accel, sync, i, t, h, p, flow, drag, counters)
                 plate_impact(pos, vel, resting, impacts, version, shot, i, t_step + t, p,
                              counters, hist, ranges, impact_log)
                 from_instant(pos, vel, accel, resting, sync, i, t, h, p, flow, drag, counters)
@@ -362,12 +374,10 @@ def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
             if contacts is not None:  # (a None test, so numba prunes it without contacts)
                 if j >= 0:
                     advance(pos, vel, local_time, j, t)
-                    to_instant(pos, vel, accel, sync, j, t, h, p, flow, drag, counters)
-                    shot_collision(pos, vel, resting, version, shot, i, j, t_step + t, p,
-                                   contacts, counters, hist, ranges, collision_log)
+                    shot_collision(pos, vel, accel, resting, sync, version, shot, i, j, t,
+                                   t_step, h, p, flow, drag, contacts, counters, hist, ranges,
+                                   collision_log)
                     for k in (i, j):
-                        from_instant(pos, vel, accel, resting, sync, k, t, h, p, flow, drag,
-                                     counters)
                         schedule(pos, vel, local_time, version, k, k + 1, h, p, contacts,
                                  cell_of, order, start, dims, times, ints, size, False)
                         if (abs(vel[k, 0]) > bx or abs(vel[k, 1]) > by

@@ -140,7 +140,7 @@ def _unknown_key_message(path: str) -> str:
     close = difflib.get_close_matches(path, list(SCHEMA), n=1, cutoff=0.6)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     units = ""
-    if close and close[0].rsplit("_", 1)[-1] != path.rsplit("_", 1)[-1]:
+    if close and "_" in path and close[0].rsplit("_", 1)[0] == path.rsplit("_", 1)[0]:
         units = " (the unit is part of the key name)"
     return f"unknown scene key {path!r}{hint}{units}"
 
@@ -253,6 +253,8 @@ def read_scene_mapping(scene: Mapping | str | Path) -> dict:
         data = data.get("scene", data)
     else:
         data = scene
+        if isinstance(data, Mapping) and set(data) == {"scene"}:  # a whole scene file's mapping
+            data = data["scene"]
     if not isinstance(data, Mapping):
         raise SceneError("the scene must be a mapping of keys (a 'scene:' section)")
     return dict(data)

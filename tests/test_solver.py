@@ -275,13 +275,32 @@ def test_unit_slip_suggests_the_key_with_its_unit():
         simulate({"shot": {"diameter_m": 0.00118}})
 
 
-def test_shots_resting_against_each_other_are_not_counted_as_collisions():
+def test_a_cluster_resting_on_the_plate_ends_without_a_contact_storm():
     # a Table 2 corner (d 0.5 mm, D 6.4 mm, H 60 mm, C_R 0.1, 7.78 m/s) whose seed once counted
-    # 750,000 "collisions": shots squeezed between each other and the plate touching every step
+    # 750,000 "collisions" and then hit the events-per-step limit: shots squeezed between each
+    # other and the plate touching again and again
     res = simulate({"seed": 458761563, "shot": {"diameter_mm": 0.5},
                     "nozzle": {"diameter_mm": 6.4, "standoff_mm": 60, "exit_velocity_m_s": 7.78,
                                "rate_shots_s": 1951.5}, "plate": {"restitution": 0.1},
                     "outputs": {"events": False}})
     assert res.status == "success"
     assert res.metrics["shot_collisions"] < 2000  # its 15 sibling replicates: 350-420
+    assert not any("events-per-step" in w for w in res.warnings)
+
+
+def test_shots_pressed_together_slower_than_the_rebound_threshold_stay_in_contact():
+    # touching at t = 0, closing at 1e-4 m/s (< plate.rest_speed_m_s): a sustained contact, not
+    # a collision; it removes the closing speed and conserves momentum
+    res = simulate({"injection": {"initial_states": [[0.0, 0.05, 1.0001, 0.0],
+                                                     [D, 0.05, 1.0, 0.0]]},
+                    "physics": {"drag": False, "gravity": False}, "outputs": {"trajectories": 2}})
+    assert res.status == "success"
+    assert res.metrics["shot_collisions"] == 0
     assert any("not counted as collisions" in w for w in res.warnings)
+    path = res.trajectories
+    both = path.groupby("t").filter(lambda f: len(f) == 2)
+    late = both[both.t == both.t.max()]
+    assert np.ptp(late.x) == pytest.approx(D, rel=1e-9)  # still touching, 0.1 s later
+    speeds = path.groupby("shot").apply(lambda f: np.diff(f.x.to_numpy())[-1] / np.diff(
+        f.t.to_numpy())[-1])
+    assert np.allclose(speeds, 1.00005, rtol=1e-9)
