@@ -34,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -236,7 +237,8 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
     for label, s in got.items():
         rows.append({"scene": label, **s})
         table.append([label, int(s["shots"]), _ms(s["seconds"]), _ms(s["kernel_s"]),
-                      f"{s['shots_per_s']:.3g}", f"{s['shot_steps_per_s']:.3g}",
+                      _ms(s["seconds"] - s["kernel_s"]), f"{s['shots_per_s']:.3g}",
+                      f"{s['shot_steps_per_s']:.3g}",
                       f"{s['in_flight']:.0f}", f"{s['spread']:.0%}"])
     best2d = got["reference 2D (Table 1)"]["shots_per_s"]
     body = "\n".join([
@@ -244,14 +246,17 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
         f"`peen-doe verify convergence`); medians of {repeats} interleaved runs after a "
         f"warm-up run; one process, one thread (per core).",
         "",
-        _table(["scene", "shots", "time per scene", "of it kernel", "shots/s per core",
+        _table(["scene", "shots", "time per scene", "of it kernel", "outside the kernel",
+                "shots/s per core",
                 "shot-steps/s (kernel)", "mean shots in flight", "spread (max-min)/median"],
                table),
         "",
         f"Target 1e5 shots/s per core on the reference scene: {_verdict(best2d >= 1e5)} "
         f"({best2d:.3g} shots/s, {best2d / SHOTS_PER_S_TARGET:.2f} of the target). "
-        f"'time per scene' is the whole simulate() call (scene check, flow table from its "
-        f"cache, nozzle sampling, result building); 'kernel' is the time loop alone.",
+        f"'time per scene' is the whole simulate() call; 'kernel' is the time loop alone; "
+        f"'outside the kernel' is the scene check, the flow table (from its cache), the "
+        f"nozzle sampling and the result (the events' pandas tables: compare the rows with "
+        f"events off).",
     ])
     return Section("scene", "Reference scene: shots per second per core", body, rows)
 
@@ -476,9 +481,10 @@ def bench_study(runs_per_level: int = 10, shots: int = 250) -> dict:
             "design": {"type": "full_factorial"}, "replicates": runs_per_level, "seed": 1}
 
 
-def study_part(repeats: int = 3, runs_per_level: int = 10, shots: int = 250,
+def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100), shots: int = 250,
                workers: Sequence[int] = (1, 2)) -> Section:
-    """Wall time of run_study on 1 and 2 workers, interleaved, and of its runs' phase alone.
+    """Wall time of run_study on 1 and 2 workers, interleaved, and of its runs' phase alone,
+    for studies of 4 x size runs of the reference scene.
 
     ``model=simulate`` is passed explicitly: run_study then skips the base scene's figures (it
     writes them only for the default model), which would otherwise be timed too. Workers are
@@ -487,53 +493,56 @@ def study_part(repeats: int = 3, runs_per_level: int = 10, shots: int = 250,
     from doe import runner
     from doe.study import load_study
 
-    spec = bench_study(runs_per_level, shots)
-    study = load_study(spec)
-    simulate(study.runs[0].scene)  # warm this process: the forked workers inherit it
-    walls = {w: [] for w in workers}
-    phases = {w: [] for w in workers}
-    run_times = []
-    for _ in range(repeats):
-        for w in workers:
-            with tempfile.TemporaryDirectory() as tmp:
+    rows, table, notes = [], [], []
+    for size in sizes:
+        study = load_study(bench_study(size, shots))
+        simulate(study.runs[0].scene)  # warm this process: the forked workers inherit it
+        walls = {w: [] for w in workers}
+        phases = {w: [] for w in workers}
+        run_times = []
+        for _ in range(repeats):
+            for w in workers:
+                with tempfile.TemporaryDirectory() as tmp:
+                    start = time.perf_counter()
+                    ds = runner.run_study(study, workers=w, out_dir=tmp, model=simulate,
+                                          progress="off")
+                    walls[w].append(time.perf_counter() - start)
+                run_times.extend(float(v) for v in ds["wall_time_s"].values)
+                execute = runner._serial if w == 1 else runner._process_pool
                 start = time.perf_counter()
-                ds = runner.run_study(study, workers=w, out_dir=tmp, model=simulate,
-                                      progress="off")
-                walls[w].append(time.perf_counter() - start)
-            run_times.extend(float(v) for v in ds["wall_time_s"].values)
-            execute = runner._serial if w == 1 else runner._process_pool
-            start = time.perf_counter()
-            for _run, _record in execute(list(study.runs), simulate, w, None):
-                pass
-            phases[w].append(time.perf_counter() - start)
-    n = len(study.runs)
-    rows, table = [], []
-    for w in workers:
-        wall, phase = statistics.median(walls[w]), statistics.median(phases[w])
-        rows.append({"workers": w, "runs": n, "wall_s": wall, "runs_phase_s": phase,
-                     "runs_per_s": n / wall, "wall_all": walls[w], "phase_all": phases[w]})
-        table.append([w, n, f"{wall:.2f} s", f"{n / wall:.1f}", f"{phase:.2f} s",
-                      f"{n / phase:.1f}"])
+                for _run, _record in execute(list(study.runs), simulate, w, None):
+                    pass
+                phases[w].append(time.perf_counter() - start)
+        n = len(study.runs)
+        for w in workers:
+            wall, phase = statistics.median(walls[w]), statistics.median(phases[w])
+            rows.append({"runs": n, "workers": w, "wall_s": wall, "runs_phase_s": phase,
+                         "runs_per_s": n / wall, "wall_all": walls[w], "phase_all": phases[w],
+                         "median_run_s": statistics.median(run_times)})
+            table.append([n, w, f"{wall:.2f} s", f"{n / wall:.1f}", f"{phase:.2f} s",
+                          f"{n / phase:.1f}", _ms(statistics.median(run_times))])
+        if 1 in workers and 2 in workers:
+            ratio = statistics.median(walls[1]) / statistics.median(walls[2])
+            ratio_phase = statistics.median(phases[1]) / statistics.median(phases[2])
+            rows.append({"runs": n, "workers": "ratio", "wall_ratio": ratio,
+                         "phase_ratio": ratio_phase})
+            notes.append(f"- {n} runs: {ratio:.2f}x for the whole study, {ratio_phase:.2f}x "
+                         f"for the runs phase (aim >= {STUDY_RATIO_TARGET}x: "
+                         f"{_verdict(ratio >= STUDY_RATIO_TARGET)})")
     body_lines = [
-        f"`doe.run_study` on a {n}-run study of the reference scene (restitution 0.4 to 0.7, "
-        f"{runs_per_level} replicates each), fresh output folder each time, base-scene figures "
-        f"skipped; 'runs phase' is the runner's executor alone (no run store, no dataset). "
-        f"Medians of {repeats} interleaved repeats. Median time of one run: "
-        f"{statistics.median(run_times) * 1e3:.1f} ms.",
+        "`doe.run_study` on studies of the reference scene (restitution 0.4 to 0.7, replicated), "
+        "fresh output folder each time, base-scene figures skipped; 'runs phase' is the "
+        "runner's executor alone (no run store, no dataset). Medians of "
+        f"{repeats} interleaved repeats.",
         "",
-        _table(["workers", "runs", "wall time", "runs/s", "runs phase", "runs/s (runs phase)"],
-               table),
+        _table(["runs", "workers", "wall time", "runs/s", "runs phase", "runs/s (runs phase)",
+                "median time of one run"], table),
     ]
-    if 1 in workers and 2 in workers:
-        ratio = statistics.median(walls[1]) / statistics.median(walls[2])
-        ratio_phase = statistics.median(phases[1]) / statistics.median(phases[2])
-        body_lines += ["", f"Speed-up on 2 workers: {ratio:.2f}x for the whole study, "
-                       f"{ratio_phase:.2f}x for the runs phase (aim >= {STUDY_RATIO_TARGET}x: "
-                       f"{_verdict(ratio >= STUDY_RATIO_TARGET)} for the study). The serial "
-                       f"part (loading the study, writing {n} run records and the netCDF "
-                       f"dataset) and the other engineers' load on the 2 shared cores count "
-                       f"against the ratio."]
-        rows.append({"workers": "ratio", "wall_ratio": ratio, "phase_ratio": ratio_phase})
+    if notes:
+        body_lines += ["", "Speed-up on 2 workers:", "", *notes, "",
+                       "Against the ratio: the serial part (loading the study, writing the run "
+                       "records and the netCDF dataset), starting the pool, and the other "
+                       "engineers' load on the 2 shared cores (see the load average above)."]
     return Section("study", "Study throughput on 1 and 2 workers", "\n".join(body_lines), rows)
 
 
@@ -568,7 +577,7 @@ def baseline_shots(scene: Mapping, shots: int, rtol: float = 1e-3, atol: float =
     from scipy.integrate import solve_ivp
 
     from solver.drag import drag_rate, effective_gravity, inertia_factor
-    from solver.flow import jet_velocity, required_terms
+    from solver.flow import DEFAULT_TERMS, jet_velocity
     from solver.nozzle import Nozzle
     from solver.scene import load_scene
 
@@ -577,7 +586,7 @@ def baseline_shots(scene: Mapping, shots: int, rtol: float = 1e-3, atol: float =
     times, states = nozzle.sample(shots)
     radius_n = sc.nozzle_radius
     k, wc = nozzle.k, nozzle.centreline_velocity
-    terms = sc.flow_terms or required_terms(k, sc.half_width / radius_n)
+    terms = sc.flow_terms or DEFAULT_TERMS  # jet_velocity's default: what a user would call
     factor = inertia_factor(sc.density_ratio, sc.added_mass)
     g = effective_gravity(sc.gravity, sc.density_ratio, sc.added_mass)
     d, rho, mu, ratio = sc.shot_diameter, sc.air_density, sc.air_viscosity, sc.density_ratio
@@ -612,15 +621,21 @@ def baseline_shots(scene: Mapping, shots: int, rtol: float = 1e-3, atol: float =
     def plate(t, s):
         return s[zi] - 0.5 * d
 
+    def leaves(t, s):  # beyond the plate's edge: it never reaches the plate
+        return sc.half_width - (abs(s[0]) if planar else math.hypot(s[0], s[1]))
+
     plate.terminal, plate.direction = True, -1.0
+    leaves.terminal = True
     out = []
     for i in range(len(times)):
         s0 = states[i, [0, 2, 3, 5]] if planar else states[i]
         calls[0] = 0
-        start = time.perf_counter()
-        sol = solve_ivp(rhs, (0.0, 1.0), s0, method="RK45", rtol=rtol, atol=atol,
-                        events=plate)
-        seconds = time.perf_counter() - start
+        with warnings.catch_warnings():  # RK45's trial points may stray beyond the plate
+            warnings.simplefilter("ignore", RuntimeWarning)
+            start = time.perf_counter()
+            sol = solve_ivp(rhs, (0.0, 1.0), s0, method="RK45", rtol=rtol, atol=atol,
+                            events=(plate, leaves))
+            seconds = time.perf_counter() - start
         hit = len(sol.t_events[0]) > 0
         vz = float(sol.y_events[0][0][zi + (2 if planar else 3)]) if hit else math.nan
         out.append({"shot": i, "t_impact": float(sol.t_events[0][0]) if hit else math.nan,
@@ -633,6 +648,8 @@ def baseline_part(shots: int = 20, repeats: int = 3, solver_shots: int = 250,
                   tolerances: Sequence[tuple[float, float]] = ((1e-3, 1e-6), (1e-6, 1e-9))
                   ) -> Section:
     """solve_ivp per shot against the solver, per shot, in the same run (interleaved)."""
+    from solver.flow import DEFAULT_TERMS
+
     rows, table = [], []
     for dimension in dimensions:
         ref = {**REFERENCE, "dimension": dimension, "shots": solver_shots}
@@ -678,8 +695,9 @@ def baseline_part(shots: int = 20, repeats: int = 3, solver_shots: int = 250,
         f"The baseline: each of the first {shots} shots of the reference scene's nozzle "
         f"integrated alone by `scipy.integrate.solve_ivp` (RK45; rtol 1e-3 / atol 1e-6 are "
         f"Matlab ode45's defaults, the paper's approach) with the series flow "
-        f"`solver.flow.jet_velocity` evaluated at one point per right-hand-side call, until it "
-        f"reaches the plate; collisions ignored. The solver's time per shot is its whole "
+        f"`solver.flow.jet_velocity` (its default {DEFAULT_TERMS} terms) evaluated at one "
+        f"point per right-hand-side call, until it reaches the plate (or leaves beyond the "
+        f"plate's edge); collisions ignored. The solver's time per shot is its whole "
         f"{solver_shots}-shot scene (every shot until it leaves: rebounds and sliding "
         f"included, more than the baseline does) divided by the shots, collisions off (the "
         f"same physics as the baseline) and on (the full scene). Medians of {repeats} "
@@ -865,7 +883,7 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Sec
                                 point_timeout=30.0, out_dir=out_dir)
         return scaling_part(repeats=rep or 3, out_dir=out_dir)
     if part == "study":
-        return study_part(rep or (1 if quick else 3), runs_per_level=10)
+        return study_part(rep or (1 if quick else 3), sizes=(10,) if quick else (10, 100))
     if part == "warmup":
         return warmup_part(rep or (1 if quick else 3))
     if part == "baseline":
