@@ -172,8 +172,37 @@ def _child(task: str, payload_json: str) -> None:
                           "shot_steps": m["shot_steps"], "status": result.status,
                           "shot_collisions": m["shot_collisions"],
                           "energy_to_plate_J": m["energy_to_plate_J"]}), flush=True)
+    elif task == "loop":  # the reference scene again and again for a while: its median
+        simulate(payload["scene"])
+        times = []
+        start_all = time.perf_counter()
+        while time.perf_counter() - start_all < payload["seconds"]:
+            start = time.perf_counter()
+            simulate(payload["scene"])
+            times.append(time.perf_counter() - start)
+        print(json.dumps({"median_s": statistics.median(times), "runs": len(times)}),
+              flush=True)
     else:
         raise ValueError(f"unknown bench child task {task!r}")
+
+
+def parallel_capacity(seconds: float = 5.0, repeats: int = 2, scene: Mapping = REFERENCE
+                      ) -> dict:
+    """How many cores' worth of work two independent processes get on this machine right now:
+    2 x (median scene time alone) / (median scene time when two run at once), interleaved
+    alone, pair, alone, pair ... (2.0 on two free cores; less under others' load or with
+    overcommitted virtual cores). Bounds any 2-worker speed-up."""
+    import concurrent.futures as cf
+
+    payload = {"scene": dict(scene), "seconds": seconds}
+    alone, pair = [], []
+    for _ in range(repeats):
+        alone.append(_python_child("loop", payload, None)[0][0]["median_s"])
+        with cf.ThreadPoolExecutor(2) as pool:
+            got = list(pool.map(lambda _: _python_child("loop", payload, None)[0][0], range(2)))
+        pair.append(statistics.median(g["median_s"] for g in got))
+    a, b = statistics.median(alone), statistics.median(pair)
+    return {"alone_s": a, "pair_s": b, "capacity": 2.0 * a / b}
 
 
 def jit_warmup() -> dict[str, float]:
@@ -385,6 +414,13 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
                              "steps": g["steps"], "shots": g["shots"]})
                 if not finished:
                     break
+    off = {(r["dimension"], r["target"]): r for r in rows
+           if not r["collisions"] and "in_flight" in r}
+    for r in rows:  # the excess cost of the collisions, per collision
+        base = off.get((r["dimension"], r["target"]))
+        if r["collisions"] and "in_flight" in r and base and r["collisions_per_shot_step"] > 0:
+            r["us_per_collision"] = ((r["ns_per_shot_step"] - base["ns_per_shot_step"])
+                                     / r["collisions_per_shot_step"] / 1e3)
     fits = _scaling_fits(rows)
     figures = []
     if out_dir is not None:
@@ -393,11 +429,13 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
     for r in rows:
         if "timed_out_s" in r:
             table.append([r["series"], f"{r['target']:.0e}", "-", f"> {r['timed_out_s']:.0f} s "
-                          "(timed out; larger sizes skipped)", "-", "-", "-"])
+                          "(timed out; larger sizes skipped)", "-", "-", "-", "-"])
         else:
             table.append([r["series"], f"{r['target']:.0e}", f"{r['in_flight']:.3g}",
                           f"{r['us_per_step']:.3g}", f"{r['ns_per_shot_step']:.0f}",
-                          f"{r['collisions_per_shot_step']:.3g}", r["repeats"]])
+                          f"{r['collisions_per_shot_step']:.3g}",
+                          f"{r['us_per_collision']:.0f}" if "us_per_collision" in r else "-",
+                          r["repeats"]])
     fit_lines = [f"- {series}: slope {f['slope']:.2f} over {f['points']} points "
                  f"({f['low']:.3g} to {f['high']:.3g} shots in flight); from 1e3 up: "
                  + (f"{f['slope_1e3']:.2f}" if f["slope_1e3"] is not None else "n/a")
@@ -411,7 +449,8 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
         f"shot-steps / steps.",
         "",
         _table(["series", "target in flight", "mean in flight", "us per step",
-                "ns per shot-step", "collisions per shot-step", "runs"], table),
+                "ns per shot-step", "collisions per shot-step",
+                "us per collision (excess over collisions off)", "runs"], table),
         "",
         "Log-log slope of the cost per step against the shots in flight (1 is linear):",
         "",
@@ -420,7 +459,10 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
         "A raised emission rate at a fixed geometry also raises the density, so with "
         "collisions on the collisions per shot-step grow with the shots in flight: part of any "
         "growth beyond slope 1 is physics (more contacts to resolve), the rest is the contact "
-        "search (candidates per shot grow with the density times the cell volume).",
+        "search (candidates per shot grow with the density times the cell volume). If the "
+        "excess cost per collision stays flat while the sizes grow, the growth is the "
+        "collisions' number (physics) times a fixed cost per collision (its re-scheduling "
+        "against the neighbours in the cells).",
     ])
     return Section("scaling", "Cost per step against shots in flight", body, rows, figures)
 
@@ -482,7 +524,7 @@ def bench_study(runs_per_level: int = 10, shots: int = 250) -> dict:
 
 
 def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100), shots: int = 250,
-               workers: Sequence[int] = (1, 2)) -> Section:
+               workers: Sequence[int] = (1, 2), capacity_seconds: float = 5.0) -> Section:
     """Wall time of run_study on 1 and 2 workers, interleaved, and of its runs' phase alone,
     for studies of 4 x size runs of the reference scene.
 
@@ -494,6 +536,7 @@ def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100), shots: int = 
     from doe.study import load_study
 
     rows, table, notes = [], [], []
+    capacity = parallel_capacity(capacity_seconds) if capacity_seconds > 0 else None
     for size in sizes:
         study = load_study(bench_study(size, shots))
         simulate(study.runs[0].scene)  # warm this process: the forked workers inherit it
@@ -538,6 +581,15 @@ def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100), shots: int = 
         _table(["runs", "workers", "wall time", "runs/s", "runs phase", "runs/s (runs phase)",
                 "median time of one run"], table),
     ]
+    if capacity is not None:
+        rows.append({"workers": "capacity", **capacity})
+        notes.append(f"- the machine's own bound, measured just before: two independent "
+                     f"processes each running the reference scene take "
+                     f"{capacity['pair_s'] * 1e3:.1f} ms per scene against "
+                     f"{capacity['alone_s'] * 1e3:.1f} ms for one alone (medians over "
+                     f"{capacity_seconds:g} s, twice): {capacity['capacity']:.2f} cores' worth of "
+                     f"work for two processes, so no 2-worker study can exceed "
+                     f"{capacity['capacity']:.2f}x here")
     if notes:
         body_lines += ["", "Speed-up on 2 workers:", "", *notes, "",
                        "Against the ratio: the serial part (loading the study, writing the run "
