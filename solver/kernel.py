@@ -53,7 +53,7 @@ Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot"])
 # vel holds drift velocities; accel the acceleration of the last kick, sync the drift time of the
 # shot's last kick (0, its birth, or its last contact): the instantaneous velocity at drift time t
 # is vel + accel (t - sync - (h - sync)/2) with kdk (see to_instant)
-State = namedtuple("State", ["pos", "vel", "accel", "local_time", "sync", "shot", "resting",
+State = namedtuple("State", ["pos", "vel", "accel", "local_time", "sync", "shot", "resting", "held",
                              "impacts", "version", "clock"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
@@ -68,6 +68,7 @@ def new_state(capacity: int) -> State:
         sync=np.zeros(capacity),
         shot=np.zeros(capacity, dtype=np.int64),
         resting=np.zeros(capacity, dtype=np.bool_),
+        held=np.zeros(capacity, dtype=np.bool_),
         impacts=np.zeros(capacity, dtype=np.int64),
         version=np.zeros(capacity, dtype=np.int64),
         clock=np.zeros(4),
@@ -132,7 +133,8 @@ def kicked(x, y, z, vx, vy, vz, h, p, flow, drag, counters):
 
 
 @nb.njit(cache=True)
-def kick(pos, vel, accel, resting, sync, first, last, h, end_of_step, p, flow, drag, counters):
+def kick(pos, vel, accel, resting, held, sync, first, last, h, end_of_step, p, flow, drag,
+         counters):
     """Kick shots first..last-1 at their positions, by h; or, at the end of a step, by what the
     step still owes each shot and the next step's first (half) kick.
 
@@ -140,6 +142,8 @@ def kick(pos, vel, accel, resting, sync, first, last, h, end_of_step, p, flow, d
     per shot would cost more than the kick itself.
     """
     for i in range(first, last):
+        if held[i]:  # still waiting at the nozzle: it keeps its exit velocity
+            continue
         length = h
         if end_of_step and p.order == 2:
             length = 0.5 * (h - sync[i]) + 0.5 * h
@@ -189,13 +193,13 @@ def to_instant(pos, vel, accel, sync, k, t, h, p, flow, drag, counters):
 
 
 @nb.njit(cache=True)
-def from_instant(pos, vel, accel, resting, sync, k, t, h, p, flow, drag, counters):
+def from_instant(pos, vel, accel, resting, held, sync, k, t, h, p, flow, drag, counters):
     """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
     the kick of the remaining time at the contact point, so a contact costs no order."""
     sync[k] = t
     if h > t:
-        kick(pos, vel, accel, resting, sync, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t),
-             False, p, flow, drag, counters)
+        kick(pos, vel, accel, resting, held, sync, k, k + 1,
+             (0.5 if p.order == 2 else 1.0) * (h - t), False, p, flow, drag, counters)
 
 
 @nb.njit(cache=True, inline="always")
@@ -277,8 +281,8 @@ def plate_impact(pos, vel, resting, impacts, version, shot, i, t, p, counters, h
 
 
 @nb.njit(cache=True)
-def shot_collision(pos, vel, accel, resting, sync, version, shot, i, j, t, t_step, h, p, flow,
-                   drag, contacts, counters, hist, ranges, collision_log):
+def shot_collision(pos, vel, accel, resting, held, sync, version, shot, i, j, t, t_step, h, p,
+                   flow, drag, contacts, counters, hist, ranges, collision_log):
     """Shots i and j touch at drift time t (both are there): a collision, or a sustained contact.
 
     A collision exchanges the normal impulse on the instantaneous velocities and is booked.
@@ -306,8 +310,8 @@ def shot_collision(pos, vel, accel, resting, sync, version, shot, i, j, t, t_ste
                            0.5 * (pos[i, 0] + pos[j, 0]), 0.5 * (pos[i, 1] + pos[j, 1]),
                            0.5 * (pos[i, 2] + pos[j, 2]), shot[i], shot[j],
                            vxi, vyi, vzi, vxj, vyj, vzj)
-    from_instant(pos, vel, accel, resting, sync, i, t, h, p, flow, drag, counters)
-    from_instant(pos, vel, accel, resting, sync, j, t, h, p, flow, drag, counters)
+    from_instant(pos, vel, accel, resting, held, sync, i, t, h, p, flow, drag, counters)
+    from_instant(pos, vel, accel, resting, held, sync, j, t, h, p, flow, drag, counters)
     if not bounce:
         collide(vel, i, j, nx, ny, nz, p.mass, p.mass, 0.0)
         counters[M.SLOW_CONTACTS] += 1.0
@@ -318,12 +322,81 @@ def shot_collision(pos, vel, accel, resting, sync, version, shot, i, j, t, t_ste
 
 
 @nb.njit(cache=True)
-def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n, h, t_step, p,
-          flow, drag, contacts, times, ints, size, counters, hist, ranges, impact_log,
-          collision_log):
+def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step, p, flow, drag,
+            contacts, cell_of, order, start, dims, counters, trajectory_log, trajectory_shots):
+    """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
+
+    A shot is due at its emission time; if a shot already in flight (or one emitted before it)
+    still covers its exit position, it waits there until that shot has moved on: a nozzle does
+    not place a shot on top of another. A shot still waiting at the step's end tries again next
+    step. Leaving, it gets the (half) kick for the part of the step it lives.
+    """
+    contact = 2.0 * p.radius
+    waiting = np.empty(n, np.int64)
+    count = 0
+    for i in range(n):
+        if held[i]:
+            waiting[count] = i
+            count += 1
+    waiting = waiting[:count][np.argsort(shot[waiting[:count]])]  # in emission order
+    for i in waiting:
+        due = local_time[i]
+        if contacts is not None:
+            c = cell_of[i]
+            cz = c % dims[2]
+            cy = (c // dims[2]) % dims[1]
+            cx = c // (dims[2] * dims[1])
+            moved = True
+            while moved and due < h:  # until no neighbour covers the spot at the due time
+                moved = False
+                for ax in range(max(cx - 1, 0), min(cx + 2, dims[0])):
+                    for ay in range(max(cy - 1, 0), min(cy + 2, dims[1])):
+                        for az in range(max(cz - 1, 0), min(cz + 2, dims[2])):
+                            cell = (ax * dims[1] + ay) * dims[2] + az
+                            for k in range(start[cell], start[cell + 1]):
+                                j = order[k]
+                                if j == i or (held[j] and shot[j] > shot[i]):
+                                    continue  # later shots wait for earlier ones
+                                if local_time[j] > due and shot[j] < shot[i]:
+                                    due = local_time[j]  # an earlier shot waited: keep order
+                                    moved = True
+                                    continue
+                                tj = due - local_time[j]
+                                dx = pos[j, 0] + vel[j, 0] * tj - pos[i, 0]
+                                dy = pos[j, 1] + vel[j, 1] * tj - pos[i, 1]
+                                dz = pos[j, 2] + vel[j, 2] * tj - pos[i, 2]
+                                gap = dx * dx + dy * dy + dz * dz - contact * contact
+                                if gap >= -1e-9 * contact * contact or local_time[j] > due:
+                                    continue  # clear (to round-off), or not there yet
+                                a = vel[j, 0] ** 2 + vel[j, 1] ** 2 + vel[j, 2] ** 2
+                                b = dx * vel[j, 0] + dy * vel[j, 1] + dz * vel[j, 2]
+                                if a == 0.0:
+                                    due = h  # a shot at rest on the exit: wait a step
+                                else:  # the later root: when j leaves the spot
+                                    due += (-b + math.sqrt(b * b - a * gap)) / a
+                                moved = True
+        if due >= h:
+            local_time[i] = h  # no events this step; try again at the next one
+            continue
+        held[i] = False
+        local_time[i] = due
+        sync[i] = due
+        kick(pos, vel, accel, resting, held, sync, i, i + 1,
+             (0.5 if p.order == 2 else 1.0) * (h - due), False, p, flow, drag, counters)
+        if trajectory_log is not None:
+            if shot[i] < trajectory_shots:
+                trajectory_log.append((float(shot[i]), t_step + due, pos[i, 0], pos[i, 1],
+                                       pos[i, 2]))
+
+
+@nb.njit(cache=True)
+def drift(pos, vel, accel, local_time, sync, resting, held, impacts, version, shot, n, h, t_step,
+          p, flow, drag, contacts, times, ints, size, counters, hist, ranges, impact_log,
+          collision_log, trajectory_log, trajectory_shots):
     """Move the n shots in flight on straight paths over the step that starts at t_step,
     resolving every contact in time order. Returns the (possibly grown) queue arrays."""
     start_time = 0.0
+    released = False
     no_cells = np.empty(0, np.int64)
     cell_of, order, start, dims = no_cells, no_cells, no_cells, np.ones(3, np.int64)
     while True:
@@ -347,6 +420,11 @@ def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
             cell_of, order, start, dims = build_cells(
                 pos, n, 2.0 * p.radius + bx * span, 2.0 * p.radius + by * span,
                 2.0 * p.radius + bz * span, contacts.max_cells_per_shot * n + 64)
+        if start_time == 0.0 and not released:
+            release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step, p, flow,
+                    drag, contacts, cell_of, order, start, dims, counters, trajectory_log,
+                    trajectory_shots)
+            released = True
         schedule(pos, vel, local_time, version, 0, n, h, p, contacts, cell_of, order, start,
                  dims, times, ints, size, True)
         if size[1]:  # the queue overflowed: grow it and schedule again
@@ -368,15 +446,16 @@ def drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
                 to_instant(pos, vel, accel, sync, i, t, h, p, flow, drag, counters)
                 plate_impact(pos, vel, resting, impacts, version, shot, i, t_step + t, p,
                              counters, hist, ranges, impact_log)
-                from_instant(pos, vel, accel, resting, sync, i, t, h, p, flow, drag, counters)
+                from_instant(pos, vel, accel, resting, held, sync, i, t, h, p, flow, drag,
+                             counters)
                 schedule(pos, vel, local_time, version, i, i + 1, h, p, contacts, cell_of, order,
                          start, dims, times, ints, size, False)
             if contacts is not None:  # (a None test, so numba prunes it without contacts)
                 if j >= 0:
                     advance(pos, vel, local_time, j, t)
-                    shot_collision(pos, vel, accel, resting, sync, version, shot, i, j, t,
-                                   t_step, h, p, flow, drag, contacts, counters, hist, ranges,
-                                   collision_log)
+                    shot_collision(pos, vel, accel, resting, held, sync, version, shot, i, j,
+                                   t, t_step, h, p, flow, drag, contacts, counters, hist,
+                                   ranges, collision_log)
                     for k in (i, j):
                         schedule(pos, vel, local_time, version, k, k + 1, h, p, contacts,
                                  cell_of, order, start, dims, times, ints, size, False)
@@ -408,10 +487,10 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
     room (NEED_ROOM) or the next chunk of shots (NEED_SHOTS). Returns (code, queue)."""
     pos, vel, accel, local_time, sync = s.pos, s.vel, s.accel, s.local_time, s.sync
     shot, resting, impacts, version, clock = s.shot, s.resting, s.impacts, s.version, s.clock
+    held = s.held
     times, ints, size = queue
     h = p.step
     capacity = shot.size
-    half = 0.5 if p.order == 2 else 1.0
     n_inj = inj_times.size
     code = DONE
     while True:
@@ -432,15 +511,9 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             sync[n] = born
             shot[n] = int(counters[M.EMITTED])
             resting[n] = False
+            held[n] = True  # it leaves in the drift, once its exit spot is clear (release)
             impacts[n] = 0
             version[n] = 0
-            # the (half) kick for the part of this step it lives
-            kick(pos, vel, accel, resting, sync, n, n + 1, half * (h - born), False, p, flow,
-                 drag, counters)
-            if trajectory_log is not None:
-                if shot[n] < trajectory_shots:
-                    trajectory_log.append((float(shot[n]), t + born, pos[n, 0], pos[n, 1],
-                                           pos[n, 2]))
             counters[M.EMITTED] += 1.0
             n += 1
             nxt += 1
@@ -456,9 +529,10 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             if nxt < n_inj:
                 continue
             break
-        times, ints = drift(pos, vel, accel, local_time, sync, resting, impacts, version, shot, n,
-                            h, t, p, flow, drag, contacts, times, ints, size, counters, hist,
-                            ranges, impact_log, collision_log)
+        times, ints = drift(pos, vel, accel, local_time, sync, resting, held, impacts, version,
+                            shot, n, h, t, p, flow, drag, contacts, times, ints, size, counters,
+                            hist, ranges, impact_log, collision_log, trajectory_log,
+                            trajectory_shots)
         t += h
         clock[T] = t
         clock[STEP] += 1.0
@@ -469,8 +543,8 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
         while i >= 0:  # backwards, so swap-removal never skips a shot
             gone = math.sqrt(pos[i, 0] ** 2 + pos[i, 1] ** 2) > p.half_width or (
                 pos[i, 2] > p.standoff and vel[i, 2] > 0.0)
-            if trajectory_log is not None:
-                if shot[i] < trajectory_shots and (stride_step or gone):
+            if trajectory_log is not None:  # (a shot waiting at the nozzle has no path yet)
+                if shot[i] < trajectory_shots and (stride_step or gone) and not held[i]:
                     trajectory_log.append((float(shot[i]), t, pos[i, 0], pos[i, 1], pos[i, 2]))
             if gone:
                 if impacts[i] == 0:
@@ -484,11 +558,12 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                 sync[i] = sync[last]
                 shot[i] = shot[last]
                 resting[i] = resting[last]
+                held[i] = held[last]
                 impacts[i] = impacts[last]
                 version[i] = version[last]
                 n -= 1
             i -= 1
-        kick(pos, vel, accel, resting, sync, 0, n, h, True, p, flow, drag, counters)
+        kick(pos, vel, accel, resting, held, sync, 0, n, h, True, p, flow, drag, counters)
         clock[ACTIVE] = n
         if t >= p.max_time:
             code = TIME_LIMIT

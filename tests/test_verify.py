@@ -119,6 +119,8 @@ FIXED = {
     "corner d=0.5 D=6.4 H=60 C_R=0.1 v=7.78, seed 458761563": "run_ends",
     # a plate contact was recorded with the instantaneous vz > 0 (moving away from the plate)
     "corner d=3.35 D=15.9 H=180 C_R=0.1 v=7.78": "plate_energy",
+    # the nozzle placed a 3.35 mm shot on one still at the 6.4 mm exit (shots now wait there)
+    "corner d=3.35 D=6.4 H=60 C_R=0.1 v=7.78": "no_overlap",
 }
 
 
@@ -126,20 +128,6 @@ FIXED = {
 def test_formerly_failing_scenes_pass_every_invariant(name):
     row = verify.check_scene(name, verify.stability_matrix()[name])
     assert row["passed"], row["details"]
-
-
-KNOWN_FAILURES = {
-    # the nozzle places a 3.35 mm shot on one still at the 6.4 mm exit
-    "corner d=3.35 D=6.4 H=60 C_R=0.1 v=7.78": "no_overlap",
-}
-
-
-@pytest.mark.parametrize("name", list(KNOWN_FAILURES))
-@pytest.mark.xfail(strict=True, reason="solver failures reported to the solver author; "
-                                       "strict: this fails once the solver is fixed")
-def test_known_solver_failures_are_still_caught(name):
-    row = verify.check_scene(name, verify.stability_matrix()[name])
-    assert KNOWN_FAILURES[name] not in row["failed"].split(", "), row["details"]
 
 
 def test_the_checkers_catch_each_violation():
