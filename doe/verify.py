@@ -860,7 +860,8 @@ def check_invariants(result, halved=None, expect_status: str = "success"
         lowest = float(path.z.min())
         _check(checks, "above_plate", lowest >= 0.5 * d * (1 - 1e-12),
                f"lowest centre {lowest / (0.5 * d):.15g} d/2")
-        _check(checks, "no_overlap", *_overlaps(path, dim, d, sc.standoff, sc.step))
+        _check(checks, "no_overlap", *_overlaps(path, dim, d, sc.standoff, sc.half_width,
+                                                 sc.step))
 
     c = result.collisions
     if c is not None and len(c):
@@ -901,15 +902,19 @@ def check_invariants(result, halved=None, expect_status: str = "success"
     return checks
 
 
-def _overlaps(path: pd.DataFrame, dim: int, d: float, standoff: float, step: float
-              ) -> tuple[bool, str]:
-    """Pairs closer than d (1 - tolerance) at a recorded time; how many involve a shot born at
-    the nozzle within the last step (the nozzle placing a shot on one still at the exit)."""
+def _overlaps(path: pd.DataFrame, dim: int, d: float, standoff: float, half_width: float,
+              step: float) -> tuple[bool, str]:
+    """Pairs in the scene closer than d (1 - tolerance) at a recorded time; how many involve a
+    shot born at the nozzle within the last step (the nozzle placing a shot on one still at the
+    exit). A shot's record beyond the scene (above the nozzle plane or past the plate's edge) is
+    the step end at which it left: it is no longer in the scene there."""
     from scipy.spatial import cKDTree
 
     worst, where, count, newborn = 1.0, None, 0, 0
     limit = d * (1 - OVERLAP_TOLERANCE)
     birth = path.groupby("shot").t.min()
+    lateral = np.hypot(path.x, path.y) if dim == 3 else path.x.abs()
+    path = path[(path.z <= standoff) & (lateral <= half_width)]
     for t, frame in path.groupby("t", sort=False):
         if len(frame) < 2:
             continue
