@@ -278,8 +278,17 @@ def _factor_path(path: Any, field: str) -> str:
     return path
 
 
+# What a study's runs leave out unless the base asks for it: the dataset gathers metrics and
+# histograms, never the per-event tables, whose pandas frames cost about a third of a run.
+STUDY_SCENE_DEFAULTS = {"outputs": {"events": False}}
+
+
 def _normalised_base(base: dict) -> dict:
-    return load_scene(base).source
+    given = copy.deepcopy(base)
+    for section, values in STUDY_SCENE_DEFAULTS.items():
+        for key, value in values.items():
+            given.setdefault(section, {}).setdefault(key, value)
+    return load_scene(given).source
 
 
 def _scene_with(source: dict, assignments: Mapping[str, Any]) -> dict:
