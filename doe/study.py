@@ -24,7 +24,7 @@ import yaml
 
 from doe.designs import SAMPLING, DesignError, FactorSpace, build_design
 from solver.result import HISTOGRAMS, METRICS
-from solver.scene import SCHEMA, SceneError, load_scene
+from solver.scene import SCHEMA, SceneError, load_scene, with_paths
 
 
 class StudyError(ValueError):
@@ -111,7 +111,7 @@ class Study:
 
     def base_scene(self, assignments: Mapping[str, Any] | None = None) -> dict:
         """The base scene, normalised, with the study seed and any dotted paths set."""
-        return _scene_with(_normalised_base(self.base), {"seed": self.seed, **(assignments or {})})
+        return with_paths(_normalised_base(self.base), {"seed": self.seed, **(assignments or {})})
 
 
 def run_seed(study_seed: int, point: int, replicate: int) -> int:
@@ -291,18 +291,6 @@ def _normalised_base(base: dict) -> dict:
     return load_scene(given).source
 
 
-def _scene_with(source: dict, assignments: Mapping[str, Any]) -> dict:
-    """A copy of a nested scene with dotted paths set."""
-    scene = copy.deepcopy(source)
-    for path, value in assignments.items():
-        *parents, leaf = path.split(".")
-        node = scene
-        for key in parents:
-            node = node.setdefault(key, {})
-        node[leaf] = value
-    return scene
-
-
 def _scene_value(source: dict, path: str) -> Any:
     node: Any = source
     for key in path.split("."):
@@ -315,7 +303,7 @@ def _check_factor_values(factor: Factor, base: dict) -> None:
     for kind, values in (("levels", factor.levels), ("bounds", factor.bounds)):
         for i, value in enumerate(values or ()):
             try:
-                load_scene(_scene_with(base, {factor.path: value}))
+                load_scene(with_paths(base, {factor.path: value}))
             except SceneError as error:
                 raise StudyError(f"study.factors.{factor.name}.{kind}[{i}]: {error}") from None
 
@@ -348,7 +336,7 @@ def _runs(
     for point, row in enumerate(values):
         assignment = {f.name: (int(v) if SCHEMA[f.path].kind is int else float(v))
                       for f, v in zip(factors, row, strict=True)}
-        scene = _scene_with(base, {f.path: assignment[f.name] for f in factors})
+        scene = with_paths(base, {f.path: assignment[f.name] for f in factors})
         try:
             scene = load_scene(scene).source
         except SceneError as error:
@@ -362,7 +350,7 @@ def _runs(
                 replicate=replicate,
                 seed=run_scene_seed,
                 values=assignment,
-                scene=_scene_with(scene, {"seed": run_scene_seed}),
+                scene=with_paths(scene, {"seed": run_scene_seed}),
                 sweep=None if sweep is None else sweep[point],
             ))
     return runs

@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from solver import simulate
+from solver.scene import with_paths
 
 STEPS_US = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
 SHOT_STEPS_US = (6.25, 12.5, 25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
@@ -121,7 +122,8 @@ def flow_table_resolution(nr: int, nz: int) -> Iterator[None]:
 # the independent reference: physics.md's equations by solve_ivp
 # --------------------------------------------------------------------------------------------
 
-def _perry_green(re: float) -> float:
+def perry_green_cd(re: float) -> float:
+    """C_d(Re) as physics.md prints it: the references' own copy, independent of solver.drag."""
     if re < 0.1:
         return 24.0 / re
     if re < 1000.0:
@@ -161,7 +163,7 @@ def reference_impact(scene: Mapping, state, rtol: float = REFERENCE_RTOL) -> dic
         wx, wz = fx - vx, fz - vz
         slip = math.hypot(wx, wz)
         re = sc.air_density * slip * d / sc.air_viscosity
-        drag = 0.75 * ratio / d * _perry_green(re) * slip if (re > 0 and sc.drag) else 0.0
+        drag = 0.75 * ratio / d * perry_green_cd(re) * slip if (re > 0 and sc.drag) else 0.0
         return [vx, vz, factor * drag * wx, factor * ((1.0 - ratio) * -g + drag * wz)]
 
     def plate(_, y):
@@ -687,17 +689,6 @@ TABLE2_LOW_HIGH = {"shot.diameter_mm": (0.5, 3.35), "nozzle.diameter_mm": (6.4, 
                    "nozzle.exit_velocity_m_s": (7.78, 47.78)}
 
 
-def _nested(flat: Mapping) -> dict:
-    out: dict = {}
-    for path, value in flat.items():
-        node = out
-        *parents, leaf = path.split(".")
-        for key in parents:
-            node = node.setdefault(key, {})
-        node[leaf] = value
-    return out
-
-
 def _force_free_cluster(dimension: int, count: int = 48, seed: int = 5) -> dict:
     """Shots on a grid 1.5 d apart with random velocities, no drag, no gravity, an elastic
     plate: every velocity change is a recorded event, so each collision's outgoing velocities
@@ -728,7 +719,7 @@ def _terminal_velocity(d: float, rho_p: float = 7850.0) -> float:
 
     def balance(v):
         re = RHO_AIR * v * d / MU_AIR
-        return 0.75 * ratio / d * _perry_green(re) * v * v - (1 - ratio) * GRAVITY
+        return 0.75 * ratio / d * perry_green_cd(re) * v * v - (1 - ratio) * GRAVITY
 
     return float(brentq(balance, 1e-9, 1e3, xtol=1e-15, rtol=1e-15))
 
@@ -741,7 +732,7 @@ def stability_matrix() -> dict[str, dict]:
                                                                   strict=True)}
         name = "corner " + " ".join(f"{label}={v:g}" for label, v in
                                     zip(("d", "D", "H", "C_R", "v"), flat.values(), strict=True))
-        matrix[name] = {"scene": _merge(TABLE2_BASE, _nested(flat)), "check": None}
+        matrix[name] = {"scene": with_paths(TABLE2_BASE, flat), "check": None}
     weak = {"seed": 458761563, "shot": {"diameter_mm": 0.5}, "plate": {"restitution": 0.1},
             "nozzle": {"diameter_mm": 6.4, "standoff_mm": 60.0, "exit_velocity_m_s": 7.78}}
     matrix["corner d=0.5 D=6.4 H=60 C_R=0.1 v=7.78, seed 458761563"] = {

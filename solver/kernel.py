@@ -214,6 +214,16 @@ def advance(pos, vel, local_time, i, t):
 
 
 @nb.njit(cache=True)
+def neighbour_cells(c, dims):
+    """Index ranges (x0, x1, y0, y1, z0, z1) of cell c and its neighbours in the grid."""
+    cz = c % dims[2]
+    cy = (c // dims[2]) % dims[1]
+    cx = c // (dims[2] * dims[1])
+    return (max(cx - 1, 0), min(cx + 2, dims[0]), max(cy - 1, 0), min(cy + 2, dims[1]),
+            max(cz - 1, 0), min(cz + 2, dims[2]))
+
+
+@nb.njit(cache=True)
 def schedule(pos, vel, local_time, version, first, last, h, p, contacts, cell_of, order, start,
              dims, times, ints, size, later_only):
     """Queue the next plate contact of shots first..last-1, and their contacts with neighbours,
@@ -228,13 +238,10 @@ def schedule(pos, vel, local_time, version, first, last, h, p, contacts, cell_of
             push(times, ints, size, t_plate, i, -1, version[i], 0)
         if contacts is None:
             continue
-        c = cell_of[i]
-        cz = c % dims[2]
-        cy = (c // dims[2]) % dims[1]
-        cx = c // (dims[2] * dims[1])
-        for ax in range(max(cx - 1, 0), min(cx + 2, dims[0])):
-            for ay in range(max(cy - 1, 0), min(cy + 2, dims[1])):
-                for az in range(max(cz - 1, 0), min(cz + 2, dims[2])):
+        x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims)
+        for ax in range(x0, x1):
+            for ay in range(y0, y1):
+                for az in range(z0, z1):
                     cell = (ax * dims[1] + ay) * dims[2] + az
                     for k in range(start[cell], start[cell + 1]):
                         j = order[k]
@@ -342,16 +349,13 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
     for i in waiting:
         due = local_time[i]
         if contacts is not None:
-            c = cell_of[i]
-            cz = c % dims[2]
-            cy = (c // dims[2]) % dims[1]
-            cx = c // (dims[2] * dims[1])
+            x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims)
             moved = True
             while moved and due < h:  # until no neighbour covers the spot at the due time
                 moved = False
-                for ax in range(max(cx - 1, 0), min(cx + 2, dims[0])):
-                    for ay in range(max(cy - 1, 0), min(cy + 2, dims[1])):
-                        for az in range(max(cz - 1, 0), min(cz + 2, dims[2])):
+                for ax in range(x0, x1):
+                    for ay in range(y0, y1):
+                        for az in range(z0, z1):
                             cell = (ax * dims[1] + ay) * dims[2] + az
                             for k in range(start[cell], start[cell + 1]):
                                 j = order[k]

@@ -120,6 +120,14 @@ def _set(tree: dict, path: str, value: Any) -> None:
     tree[leaf] = value
 
 
+def with_paths(scene: Mapping, assignments: Mapping[str, Any]) -> dict:
+    """A deep copy of a nested scene mapping with dotted paths (``shot.diameter_mm``) set."""
+    out = copy.deepcopy(dict(scene))
+    for path, value in assignments.items():
+        _set(out, path, copy.deepcopy(value))
+    return out
+
+
 def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in tree.items():

@@ -10,6 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import solver.simulation as simulation
+from doe.verify import perry_green_cd
 from solver import SceneError, simulate
 from solver.contacts import collide
 from solver.drag import drag_coefficient
@@ -19,15 +20,6 @@ from solver.scene import load_scene
 
 D = 1.18e-3
 RHO_P, RHO_F, MU, G = 7850.0, 1.204, 1.81e-5, 9.81
-
-
-def reference_cd(re: float) -> float:
-    """Perry and Green, as physics.md prints it."""
-    if re < 0.1:
-        return 24 / re
-    if re < 1000:
-        return 24 / re * (1 + 0.14 * re**0.7)
-    return 0.445
 
 
 def one_shot(state, **scene):
@@ -50,7 +42,7 @@ def reference_impact(state, air, standoff=0.12, diameter=D):
         wx, wz = fx - vx, fz - vz
         slip = math.hypot(wx, wz)
         re = RHO_F * slip * diameter / MU
-        cd_slip = reference_cd(re) * slip if re > 0 else 0.0
+        cd_slip = perry_green_cd(re) * slip if re > 0 else 0.0
         k = 0.75 * ratio / diameter * cd_slip
         return [vx, vz, factor * k * wx, factor * ((1 - ratio) * -G + k * wz)]
 
@@ -71,7 +63,7 @@ def first_impact(result):
 
 def test_drag_law_regimes_and_switch_points():
     for re in [1e-3, 0.05, 0.0999, 0.1, 0.5, 10, 500, 999.9, 1000, 5000, 34999, 1e5]:
-        assert drag_coefficient(re) == pytest.approx(reference_cd(re), rel=1e-13)
+        assert drag_coefficient(re) == pytest.approx(perry_green_cd(re), rel=1e-13)
     # the documented jumps at the switches: 2.8 % at Re = 0.1 and 0.4 % at Re = 1000
     assert drag_coefficient(0.1) / drag_coefficient(0.1 - 1e-12) - 1 == pytest.approx(0.0279,
                                                                                       abs=5e-4)
