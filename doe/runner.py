@@ -32,14 +32,11 @@ from tqdm import tqdm
 
 from doe.dataset import atomic_write, build_dataset, write_dataset
 from doe.study import Run, Study, load_study
+from solver.result import UNDEFINED_WHEN_EMPTY
 
 EXECUTORS = ("process", "dask", "dask-local")
 PROGRESS = ("bar", "lines", "off")
 BASE_OUTPUTS = {"outputs.trajectories": 100, "outputs.events": True}  # what the figures need
-# Means over events a run may not have (no impacts, no collisions): the solver reports NaN, an
-# honest "undefined", not a failure. Any other non-finite metric (or an infinite one) fails a run.
-UNDEFINED_WHEN_EMPTY = frozenset({"first_impact_velocity_m_s", "impact_velocity_m_s",
-                                  "impact_spread_mm", "collision_height_mm"})
 
 
 @dataclass(frozen=True)

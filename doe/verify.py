@@ -832,7 +832,7 @@ def check_invariants(result, halved=None, expect_status: str = "success"
 
     expect_status: "max_time" for a scene that cannot end (a shot at rest on a frictionless
     plate in still air stays there)."""
-    from doe.runner import UNDEFINED_WHEN_EMPTY
+    from solver.result import UNDEFINED_WHEN_EMPTY
 
     sc = result.scene
     dim, d, mass = sc.dimension, sc.shot_diameter, sc.shot_mass

@@ -50,9 +50,9 @@ Params = namedtuple("Params", [
 Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
                            "density_ratio"])
 Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot"])
-# vel holds drift velocities; accel the acceleration of the last kick, sync the drift time of the
-# shot's last kick (0, its birth, or its last contact): the instantaneous velocity at drift time t
-# is vel + accel (t - sync - (h - sync)/2) with kdk (see to_instant)
+# vel holds drift velocities; accel the mean acceleration of the last kick; sync the drift time of
+# the shot's last kick (0, its release from the nozzle, or its last contact), from which
+# to_instant rebuilds the instantaneous velocity at a contact; held: waiting at the nozzle
 State = namedtuple("State", ["pos", "vel", "accel", "local_time", "sync", "shot", "resting", "held",
                              "impacts", "version", "clock"])
 # clock slots: time, steps, active shots, next injection row
@@ -338,14 +338,19 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
     not place a shot on top of another. A shot still waiting at the step's end tries again next
     step. Leaving, it gets the (half) kick for the part of the step it lives.
     """
+    count = 0
+    for i in range(n):
+        count += held[i]
+    if count == 0:  # most steps: nothing to allocate
+        return
     contact = 2.0 * p.radius
-    waiting = np.empty(n, np.int64)
+    waiting = np.empty(count, np.int64)
     count = 0
     for i in range(n):
         if held[i]:
             waiting[count] = i
             count += 1
-    waiting = waiting[:count][np.argsort(shot[waiting[:count]])]  # in emission order
+    waiting = waiting[np.argsort(shot[waiting])]  # in emission order
     for i in waiting:
         due = local_time[i]
         if contacts is not None:
@@ -381,6 +386,7 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
                                 moved = True
         if due >= h:
             local_time[i] = h  # no events this step; try again at the next one
+            counters[M.WAITED] += 1.0
             continue
         held[i] = False
         local_time[i] = due

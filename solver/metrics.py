@@ -34,7 +34,8 @@ OUTSIDE_BINS = 16
 EVENT_LIMIT_HITS = 17
 LEFT = 18
 SLOW_CONTACTS = 19
-N_COUNTERS = 20
+WAITED = 20  # shot-steps spent waiting at the nozzle for a clear exit spot
+N_COUNTERS = 21
 
 # histogram rows, in the order of solver.result.HISTOGRAMS
 HIST_NAMES = tuple(HISTOGRAMS)
@@ -133,7 +134,7 @@ def log_to_array(log, width: int) -> np.ndarray:
     return out
 
 
-def summarise(counters: np.ndarray, mass: float) -> dict[str, float]:
+def summarise(counters: np.ndarray) -> dict[str, float]:
     """The scalar metrics of solver.result.METRICS from the kernel's counters."""
     c = counters
     impacts, first = c[PLATE_IMPACTS], c[FIRST_IMPACTS]

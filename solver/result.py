@@ -30,6 +30,11 @@ METRICS: dict[str, tuple[str, str]] = {
     "shot_steps": ("1", "shot-steps integrated (shots in flight summed over steps)"),
 }
 
+# Means over events a run may not have (no impacts, no collisions): NaN there is an honest
+# "undefined", not a failure; any other non-finite metric is one.
+UNDEFINED_WHEN_EMPTY = frozenset({"first_impact_velocity_m_s", "impact_velocity_m_s",
+                                  "impact_spread_mm", "collision_height_mm"})
+
 # Histograms a run reports: name -> (quantity, unit of the bins, weight).
 HISTOGRAMS: dict[str, tuple[str, str, str]] = {
     "impact_x": ("plate impact position x", "mm", "impacts"),

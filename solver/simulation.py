@@ -67,7 +67,7 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
             break
     kernel_done = time.perf_counter()
 
-    metrics = M.summarise(counters, sc.shot_mass)
+    metrics = M.summarise(counters)
     metrics["simulated_time_s"] = float(state.clock[K.T])
     result = SimulationResult(
         status="success" if code == K.DONE else "max_time",
@@ -148,6 +148,10 @@ def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
         out.append(f"{counters[M.SLOW_CONTACTS]:.0f} shot-shot contacts slower than "
                    f"plate.rest_speed_m_s (shots resting against each other) were resolved but "
                    f"not counted as collisions")
+    if counters[M.WAITED]:
+        out.append(f"shots waited {counters[M.WAITED] * sc.step * 1e3:.3g} ms in all at the nozzle "
+                   f"for a clear exit spot: the emission rate is more than the exit passes "
+                   f"(and such a queue makes every step slower)")
     if code == K.TIME_LIMIT:
         out.append("the run hit its time limit (solver.max_time_s) before every shot left")
     return out
