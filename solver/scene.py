@@ -88,7 +88,7 @@ SCHEMA: dict[str, Field] = {
     "solver.step_us": Field(200.0, float, 0, 1e5, low_open=True,
                             doc="time step; contacts are exact at any step (swept paths)"),
     "solver.max_time_s": Field(None, float, 0, 1e6, low_open=True, optional=True,
-                               doc="simulated time limit; default: emission time + 2 s"),
+                               doc="simulated time limit; default: emission time + 10 s"),
     "solver.flow_terms": Field(None, int, 1, 200000, optional=True,
                                doc="series terms of the flow table; default from solver.flow"),
     "outputs.trajectories": Field(0, int, 0, 100000, doc="record the paths of the first N shots"),

@@ -20,7 +20,9 @@ from solver.scene import Scene, load_scene
 
 CHUNK_SHOTS = 65536  # shots sampled per chunk: bounds memory whatever the shots per run
 MAX_CELLS_PER_SHOT = 8
-DEFAULT_TIME_MARGIN = 2.0  # s beyond the last emission before a run is cut (status max_time)
+# s beyond the last emission before a run is cut (status max_time): a slow shot bouncing at
+# C_r 0.9 far from the axis, where the wall jet is weak, takes about 3 s to settle and slide out
+DEFAULT_TIME_MARGIN = 10.0
 
 
 def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:

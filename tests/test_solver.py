@@ -296,3 +296,14 @@ def test_shots_pressed_together_slower_than_the_rebound_threshold_stay_in_contac
     speeds = path.groupby("shot").apply(lambda f: np.diff(f.x.to_numpy())[-1] / np.diff(
         f.t.to_numpy())[-1])
     assert np.allclose(speeds, 1.00005, rtol=1e-9)
+
+
+def test_a_slow_bouncy_scene_ends_within_the_default_time_limit():
+    # a Table 2 run (d 0.85, D 9.5, H 150, C_R 0.9, 7.78 m/s) whose last shot bounces for about
+    # 3 s far from the axis, where the wall jet is weak, before it rests and slides out
+    res = simulate({"seed": 1409485928, "shot": {"diameter_mm": 0.85},
+                    "nozzle": {"rate_shots_s": 1951.5, "standoff_mm": 150,
+                               "exit_velocity_m_s": 7.78},
+                    "plate": {"restitution": 0.9}, "outputs": {"events": False}})
+    assert res.status == "success", res.message
+    assert res.metrics["simulated_time_s"] > 2.5
