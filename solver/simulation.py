@@ -121,18 +121,20 @@ def _histograms(hist: np.ndarray | None, ranges: np.ndarray) -> dict[str, Histog
     return out
 
 
+INTEGER_COLUMNS = {"shot": np.int64, "shot_i": np.int64, "shot_j": np.int64, "first": bool,
+                   "resting": bool}
+
+
 def _table(log, columns: tuple[str, ...], dimension: int, drop: tuple[str, ...] = ()):
+    """The log as a DataFrame of the columns this scene has (no y in 2D), built column by
+    column: a frame-wide astype and drop cost more than the run of a small scene."""
     if log is None:
         return None
-    frame = pd.DataFrame(M.log_to_array(log, len(columns)), columns=list(columns))
-    for name in ("shot", "shot_i", "shot_j"):
-        if name in frame:
-            frame[name] = frame[name].astype(np.int64)
-    for name in ("first", "resting"):
-        if name in frame:
-            frame[name] = frame[name].astype(bool)
-    planar = [c for c in frame.columns if dimension == 2 and c.startswith(("y", "vy"))]
-    return frame.drop(columns=planar + list(drop))
+    rows = M.log_to_array(log, len(columns))
+    keep = [c for c in columns
+            if c not in drop and not (dimension == 2 and c.startswith(("y", "vy")))]
+    return pd.DataFrame({c: rows[:, columns.index(c)].astype(INTEGER_COLUMNS.get(c, np.float64))
+                         for c in keep})
 
 
 def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
