@@ -233,6 +233,8 @@ def schedule(pos, vel, local_time, version, first, last, h, p, contacts, cell_of
     """
     contact = 2.0 * p.radius
     for i in range(first, last):
+        if local_time[i] >= h:  # waiting at the nozzle through this step: no events
+            continue
         t_plate = local_time[i] + plate_time_of_impact(pos[i, 2], vel[i, 2], p.radius)
         if t_plate < h:
             push(times, ints, size, t_plate, i, -1, version[i], 0)
@@ -245,7 +247,7 @@ def schedule(pos, vel, local_time, version, first, last, h, p, contacts, cell_of
                     cell = (ax * dims[1] + ay) * dims[2] + az
                     for k in range(start[cell], start[cell + 1]):
                         j = order[k]
-                        if j == i or (later_only and j < i):
+                        if j == i or (later_only and j < i) or local_time[j] >= h:
                             continue
                         t0 = max(local_time[i], local_time[j])  # both extrapolated to t0
                         ti = t0 - local_time[i]
@@ -335,8 +337,10 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
     still covers its exit position, it waits there until that shot has moved on: a nozzle does
-    not place a shot on top of another. A shot still waiting at the step's end tries again next
-    step. Leaving, it gets the (half) kick for the part of the step it lives.
+    not place a shot on top of another. Shots leave in emission order: once one has to wait past
+    the step's end, the later ones wait too (so a queue costs O(queue) per step, not a
+    neighbour search each), and all try again next step. Leaving, a shot gets the (half) kick
+    for the part of the step it lives.
     """
     count = 0
     for i in range(n):
@@ -351,7 +355,12 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
             waiting[count] = i
             count += 1
     waiting = waiting[np.argsort(shot[waiting])]  # in emission order
+    blocked = False
     for i in waiting:
+        if blocked:  # an earlier shot waits past this step: so does this one
+            local_time[i] = h
+            counters[M.WAITED] += 1.0
+            continue
         due = local_time[i]
         if contacts is not None:
             x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims)
@@ -387,6 +396,7 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
         if due >= h:
             local_time[i] = h  # no events this step; try again at the next one
             counters[M.WAITED] += 1.0
+            blocked = True
             continue
         held[i] = False
         local_time[i] = due
