@@ -286,8 +286,9 @@ STUDY_SCENE_DEFAULTS = {"outputs": {"events": False}}
 def _normalised_base(base: dict) -> dict:
     given = copy.deepcopy(base)
     for section, values in STUDY_SCENE_DEFAULTS.items():
-        for key, value in values.items():
-            given.setdefault(section, {}).setdefault(key, value)
+        if isinstance(given.setdefault(section, {}), Mapping):  # else load_scene says what is wrong
+            for key, value in values.items():
+                given[section].setdefault(key, value)
     return load_scene(given).source
 
 
