@@ -16,13 +16,19 @@ CD_NEWTON = 0.445
 
 
 @nb.njit(cache=True)
+def drag_times_reynolds(reynolds: float) -> float:
+    """C_d Re of Perry and Green: finite as Re -> 0, where C_d itself is not (24 / Re)."""
+    if reynolds < RE_STOKES:
+        return 24.0
+    if reynolds < RE_NEWTON:
+        return 24.0 * (1.0 + 0.14 * reynolds**0.7)
+    return CD_NEWTON * reynolds
+
+
+@nb.njit(cache=True)
 def drag_coefficient(reynolds: float) -> float:
     """C_d(Re) of Perry and Green; Re > 0."""
-    if reynolds < RE_STOKES:
-        return 24.0 / reynolds
-    if reynolds < RE_NEWTON:
-        return 24.0 / reynolds * (1.0 + 0.14 * reynolds**0.7)
-    return CD_NEWTON
+    return drag_times_reynolds(reynolds) / reynolds
 
 
 @nb.njit(cache=True)
@@ -30,17 +36,10 @@ def drag_rate(slip_speed: float, diameter: float, air_density: float, air_viscos
               inertia_factor: float, density_ratio: float) -> float:
     """1/tau [1/s]: dv/dt = (v_f - v) / tau from the drag term of eq. (2).
 
-    Written with C_d * |w| so that it stays finite as the slip speed |w| goes to zero
-    (Stokes: C_d |w| = 24 mu / (rho_f d)).
+    C_d |w| = C_d Re mu / (rho_f d) stays finite as the slip speed |w| goes to zero.
     """
     reynolds = air_density * slip_speed * diameter / air_viscosity
-    stokes = 24.0 * air_viscosity / (air_density * diameter)  # C_d |w| at low Re
-    if reynolds < RE_STOKES:
-        cd_speed = stokes
-    elif reynolds < RE_NEWTON:
-        cd_speed = stokes * (1.0 + 0.14 * reynolds**0.7)
-    else:
-        cd_speed = CD_NEWTON * slip_speed
+    cd_speed = drag_times_reynolds(reynolds) * air_viscosity / (air_density * diameter)
     return inertia_factor * 0.75 * density_ratio / diameter * cd_speed
 
 
