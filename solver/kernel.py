@@ -569,7 +569,6 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             if gone:
                 if impacts[i] == 0:
                     counters[M.NEVER_REACHED] += 1.0
-                counters[M.LEFT] += 1.0
                 last = n - 1  # swap-remove: the shot in the last slot takes slot i
                 for k in range(3):
                     pos[i, k] = pos[last, k]

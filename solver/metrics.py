@@ -32,10 +32,9 @@ EMITTED = 14
 MAX_REYNOLDS = 15
 OUTSIDE_BINS = 16
 EVENT_LIMIT_HITS = 17
-LEFT = 18
-SLOW_CONTACTS = 19
-WAITED = 20  # shot-steps spent waiting at the nozzle for a clear exit spot
-N_COUNTERS = 21
+SLOW_CONTACTS = 18
+WAITED = 19  # shot-steps spent waiting at the nozzle for a clear exit spot
+N_COUNTERS = 20
 
 # histogram rows, in the order of solver.result.HISTOGRAMS
 HIST_NAMES = tuple(HISTOGRAMS)
