@@ -21,7 +21,7 @@ def drag_times_reynolds(reynolds: float) -> float:
     if reynolds < RE_STOKES:
         return 24.0
     if reynolds < RE_NEWTON:
-        return 24.0 * (1.0 + 0.14 * reynolds**0.7)
+        return 24.0 * (1.0 + 0.14 * math.exp(0.7 * math.log(reynolds)))
     return CD_NEWTON * reynolds
 
 
@@ -63,6 +63,6 @@ def relax_factor(rate: float, h: float) -> float:
     rate: unconditionally stable for stiff drag (tiny shots), and -> h as rate -> 0.
     """
     x = rate * h
-    if x < 1e-8:
-        return h * (1.0 - 0.5 * x)
+    if x < 2e-3:  # the series to x^4: truncation x^5/720 < 5e-17 relative, and no libm call
+        return h * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0)))))
     return -math.expm1(-x) / rate

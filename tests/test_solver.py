@@ -13,7 +13,7 @@ import solver.simulation as simulation
 from doe.verify import perry_green_cd
 from solver import SceneError, simulate
 from solver.contacts import collide
-from solver.drag import drag_coefficient
+from solver.drag import drag_coefficient, relax_factor
 from solver.flow import jet_velocity
 from solver.nozzle import jet_parameters
 from solver.scene import load_scene
@@ -69,6 +69,14 @@ def test_drag_law_regimes_and_switch_points():
                                                                                       abs=5e-4)
     assert 1 - drag_coefficient(1000.0) / drag_coefficient(1000 - 1e-9) == pytest.approx(
         0.0043, abs=5e-4)
+
+
+def test_relax_factor_series_matches_the_exact_weight():
+    # below rate h = 2e-3 a series replaces expm1: both sides of the switch agree with
+    # numpy's expm1 (accurate to an ulp) to round-off
+    rate = 3.0
+    for x in np.geomspace(1e-12, 1.0, 200):
+        assert relax_factor(rate, x / rate) == pytest.approx(-np.expm1(-x) / rate, rel=4e-16)
 
 
 @pytest.mark.parametrize("integrator, order, default_bound", [("kdk", 2, 1e-8),
