@@ -50,32 +50,35 @@ def plate_time_of_impact(z: float, vz: float, radius: float) -> float:
 
 
 @nb.njit(cache=True)
-def collide(vel: np.ndarray, i: int, j: int, nx: float, ny: float, nz: float,
-            mass_i: float, mass_j: float, restitution: float) -> None:
+def collide(rows: np.ndarray, i: int, j: int, nx: float, ny: float, nz: float,
+            mass_i: float, mass_j: float, restitution: float, vx: int = 0) -> None:
     """Normal impulse between smooth spheres i and j; n is the unit line of centres i -> j.
 
-    Only the normal component of the relative velocity changes (-e times itself); tangential
-    components are untouched. With e = 1 momentum and energy are conserved to round-off.
+    The velocities are columns vx, vx + 1, vx + 2 of rows i and j (an (n, 3) velocity array,
+    or the kernel's state rows). Only the normal component of the relative velocity changes
+    (-e times itself); tangential components are untouched. With e = 1 momentum and energy are
+    conserved to round-off.
     """
-    un = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
-          + (vel[j, 2] - vel[i, 2]) * nz)
+    un = ((rows[j, vx] - rows[i, vx]) * nx + (rows[j, vx + 1] - rows[i, vx + 1]) * ny
+          + (rows[j, vx + 2] - rows[i, vx + 2]) * nz)
     if un >= 0.0:
         return
     impulse = -(1.0 + restitution) * un / (1.0 / mass_i + 1.0 / mass_j)
     di = impulse / mass_i
     dj = impulse / mass_j
-    vel[i, 0] -= di * nx
-    vel[i, 1] -= di * ny
-    vel[i, 2] -= di * nz
-    vel[j, 0] += dj * nx
-    vel[j, 1] += dj * ny
-    vel[j, 2] += dj * nz
+    rows[i, vx] -= di * nx
+    rows[i, vx + 1] -= di * ny
+    rows[i, vx + 2] -= di * nz
+    rows[j, vx] += dj * nx
+    rows[j, vx + 1] += dj * ny
+    rows[j, vx + 2] += dj * nz
 
 
 @nb.njit(cache=True)
 def build_cells(pos: np.ndarray, n: int, size_x: float, size_y: float, size_z: float,
                 max_cells: int):
-    """Counting sort of the first n shots into a dense grid of boxes of at least the given sides.
+    """Counting sort of the first n shots into a dense grid of boxes of at least the given sides
+    (positions in columns 0-2 of pos: an (n, 3) array, or the kernel's state rows).
 
     Returns (cell_of, order, start, dims): shot i lies in cell cell_of[i]; the shots of cell c
     are order[start[c]:start[c + 1]]. The sides grow together when the box would need more than

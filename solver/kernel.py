@@ -39,8 +39,8 @@ from solver.queue import grow, pop, push
 # kernel return codes
 DONE, TIME_LIMIT, NEED_ROOM, NEED_SHOTS = 0, 1, 2, 3
 
-SPEED_MARGIN = 1.25  # the cell reach assumes no shot speeds up by more than this within a drift
-AXIS_FLOOR = 0.25  # each axis' speed bound is at least this share of the largest speed
+SPEED_MARGIN = 1.25  # the cell reach's margin on the velocity bounds (a kick within a drift)
+AXIS_FLOOR = 0.25  # each axis' velocity bound is at least this share of the bounds' norm
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 
 Params = namedtuple("Params", [
@@ -50,48 +50,47 @@ Params = namedtuple("Params", [
 Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
                            "density_ratio"])
 Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot"])
-# vel holds drift velocities; accel the mean acceleration of the last kick; sync the drift time of
-# the shot's last kick (0, its release from the nozzle, or its last contact), from which
-# to_instant rebuilds the instantaneous velocity at a contact; held: waiting at the nozzle
-State = namedtuple("State", ["pos", "vel", "accel", "local_time", "sync", "shot", "resting", "held",
-                             "impacts", "version", "clock"])
+
+# The shots in flight live in two arrays, a row per shot, because numba reference-counts every
+# array argument at every call (about 20 ns an array): eleven arrays made a call cost more than
+# a kick. kin (float64) columns: position; drift velocity; the mean acceleration of the last
+# kick; the shot's time within the drift; sync, the drift time of its last kick (0, its release
+# from the nozzle, or its last contact), from which to_instant rebuilds the instantaneous
+# velocity at a contact.
+X, Y, Z, VX, VY, VZ, AX, AY, AZ, LOCAL_TIME, SYNC = range(11)
+KIN_COLUMNS = 11
+# tag (int64) columns: emission number; resting on the plate; held (waiting at the nozzle);
+# plate impacts so far; version, bumped at every contact (stale events are skipped)
+SHOT, RESTING, HELD, IMPACTS, VERSION = range(5)
+TAG_COLUMNS = 5
+State = namedtuple("State", ["kin", "tag", "clock"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
 
 def new_state(capacity: int) -> State:
-    return State(
-        pos=np.zeros((capacity, 3)),
-        vel=np.zeros((capacity, 3)),
-        accel=np.zeros((capacity, 3)),
-        local_time=np.zeros(capacity),
-        sync=np.zeros(capacity),
-        shot=np.zeros(capacity, dtype=np.int64),
-        resting=np.zeros(capacity, dtype=np.bool_),
-        held=np.zeros(capacity, dtype=np.bool_),
-        impacts=np.zeros(capacity, dtype=np.int64),
-        version=np.zeros(capacity, dtype=np.int64),
-        clock=np.zeros(4),
-    )
+    return State(kin=np.zeros((capacity, KIN_COLUMNS)),
+                 tag=np.zeros((capacity, TAG_COLUMNS), dtype=np.int64),
+                 clock=np.zeros(4))
 
 
 def grow_state(state: State, capacity: int) -> State:
     """A copy of state with room for capacity shots."""
     bigger = new_state(capacity)
-    n = len(state.shot)
-    for old, new in zip(state, bigger, strict=True):
-        if new is bigger.clock:
-            new[:] = old
-        else:
-            new[:n] = old
+    n = len(state.kin)
+    bigger.kin[:n] = state.kin
+    bigger.tag[:n] = state.tag
+    bigger.clock[:] = state.clock
     return bigger
 
 
 @nb.njit(cache=True, inline="always")
-def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, counters):
-    """(w, 1/tau): the air's velocity relative to the shot, and the drag's relaxation rate."""
+def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag):
+    """(w, 1/tau, Re): the air's velocity relative to the shot, the drag's relaxation rate and
+    the particle Reynolds number. Scalars in and out: an inlined function with array arguments
+    costs a reference count per call, which in the kick loop would cost more than the lookup."""
     if drag is None:
-        return 0.0, 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0, 0.0
     fx = 0.0
     fy = 0.0
     fz = 0.0
@@ -108,17 +107,16 @@ def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, counters):
     wz = fz - vz
     slip = math.sqrt(wx * wx + wy * wy + wz * wz)
     reynolds = drag.air_density * slip * drag.diameter / drag.air_viscosity
-    if reynolds > counters[M.MAX_REYNOLDS]:
-        counters[M.MAX_REYNOLDS] = reynolds
     return wx, wy, wz, drag_rate(slip, drag.diameter, drag.air_density, drag.air_viscosity,
-                                 drag.inertia_factor, drag.density_ratio)
+                                 drag.inertia_factor, drag.density_ratio), reynolds
 
 
 @nb.njit(cache=True, inline="always")
-def kicked(x, y, z, vx, vy, vz, h, p, flow, drag, counters):
-    """The velocity after a kick of h at the fixed position (x, y, z): drag, gravity, added mass,
-    by the exponential update of drag.relax_factor (stable however stiff the drag)."""
-    wx, wy, wz, rate = slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, counters)
+def kicked(x, y, z, vx, vy, vz, h, p, flow, drag):
+    """(velocity after a kick of h at the fixed position (x, y, z), Re at its start): drag,
+    gravity, added mass, by the exponential update of drag.relax_factor (stable however stiff
+    the drag)."""
+    wx, wy, wz, rate, reynolds = slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag)
     if drag is not None and p.order == 2:  # the rate at the midpoint: second order
         phi = relax_factor(rate, 0.5 * h)
         mx = wx - (wx * rate + p.gx) * phi
@@ -129,44 +127,47 @@ def kicked(x, y, z, vx, vy, vz, h, p, flow, drag, counters):
                          drag.density_ratio)
     phi = relax_factor(rate, h)
     return (vx + (wx * rate + p.gx) * phi, vy + (wy * rate + p.gy) * phi,
-            vz + (wz * rate + p.gz) * phi)
+            vz + (wz * rate + p.gz) * phi, reynolds)
 
 
 @nb.njit(cache=True)
-def kick(pos, vel, accel, resting, held, sync, first, last, h, end_of_step, p, flow, drag,
-         counters):
+def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters):
     """Kick shots first..last-1 at their positions, by h; or, at the end of a step, by what the
     step still owes each shot and the next step's first (half) kick.
 
-    One call covers a whole range: numba reference-counts array arguments at every call, which
-    per shot would cost more than the kick itself.
+    One call covers a whole range, and the loop body touches the arrays itself: numba
+    reference-counts array arguments at every call, inlined or not, which per shot would cost
+    more than the kick.
     """
+    max_reynolds = counters[M.MAX_REYNOLDS]
     for i in range(first, last):
-        if held[i]:  # still waiting at the nozzle: it keeps its exit velocity
+        if tag[i, HELD]:  # still waiting at the nozzle: it keeps its exit velocity
             continue
         length = h
         if end_of_step and p.order == 2:
-            length = 0.5 * (h - sync[i]) + 0.5 * h
-        vx, vy, vz = kicked(pos[i, 0], pos[i, 1], pos[i, 2], vel[i, 0], vel[i, 1], vel[i, 2],
-                            length, p, flow, drag, counters)
-        if resting[i]:
+            length = 0.5 * (h - kin[i, SYNC]) + 0.5 * h
+        vx, vy, vz, reynolds = kicked(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                                      kin[i, VZ], length, p, flow, drag)
+        max_reynolds = max(max_reynolds, reynolds)
+        if tag[i, RESTING]:
             if vz > 0.0:  # the air lifts it off the plate
-                resting[i] = False
+                tag[i, RESTING] = 0
             else:  # the plate's normal force
                 vz = 0.0
-        accel[i, 0] = (vx - vel[i, 0]) / length
-        accel[i, 1] = (vy - vel[i, 1]) / length
-        accel[i, 2] = (vz - vel[i, 2]) / length
-        vel[i, 0] = vx
-        vel[i, 1] = vy
-        vel[i, 2] = vz
+        kin[i, AX] = (vx - kin[i, VX]) / length
+        kin[i, AY] = (vy - kin[i, VY]) / length
+        kin[i, AZ] = (vz - kin[i, VZ]) / length
+        kin[i, VX] = vx
+        kin[i, VY] = vy
+        kin[i, VZ] = vz
         if end_of_step:
-            sync[i] = 0.0
+            kin[i, SYNC] = 0.0
+    counters[M.MAX_REYNOLDS] = max_reynolds
 
 
-@nb.njit(cache=True)
-def to_instant(pos, vel, accel, sync, k, t, h, p, flow, drag, counters):
-    """Drift velocity -> instantaneous velocity of shot k at drift time t (it is at pos[k]).
+@nb.njit(cache=True, inline="always")
+def to_instant(kin, k, t, h, p, flow, drag, counters):
+    """Drift velocity -> instantaneous velocity of shot k at drift time t (it is there).
 
     The drift velocity is the velocity at the shot's last sync point plus a kick of
     w (h - sync), w = 1/2 (kdk) or 1 (euler). kdk integrates from the sync point to t by the
@@ -175,45 +176,47 @@ def to_instant(pos, vel, accel, sync, k, t, h, p, flow, drag, counters):
     layer). Euler: the acceleration at the sync point, first order.
     """
     w = 0.5 if p.order == 2 else 1.0
-    lived = t - sync[k]
-    vx = vel[k, 0] - accel[k, 0] * w * (h - sync[k])  # the velocity at the sync point
-    vy = vel[k, 1] - accel[k, 1] * w * (h - sync[k])
-    vz = vel[k, 2] - accel[k, 2] * w * (h - sync[k])
-    ax, ay, az = accel[k, 0], accel[k, 1], accel[k, 2]
+    sync = kin[k, SYNC]
+    lived = t - sync
+    vx = kin[k, VX] - kin[k, AX] * w * (h - sync)  # the velocity at the sync point
+    vy = kin[k, VY] - kin[k, AY] * w * (h - sync)
+    vz = kin[k, VZ] - kin[k, AZ] * w * (h - sync)
+    ax, ay, az = kin[k, AX], kin[k, AY], kin[k, AZ]
     if p.order == 2 and lived > 0.0:
         px, py, pz = vx + ax * lived, vy + ay * lived, vz + az * lived  # predictor
-        wx, wy, wz, rate = slip_and_rate(pos[k, 0], pos[k, 1], pos[k, 2], px, py, pz, p, flow,
-                                         drag, counters)
+        wx, wy, wz, rate, reynolds = slip_and_rate(kin[k, X], kin[k, Y], kin[k, Z], px, py, pz,
+                                                   p, flow, drag)
+        counters[M.MAX_REYNOLDS] = max(counters[M.MAX_REYNOLDS], reynolds)
         ax = 0.5 * (ax + wx * rate + p.gx)
         ay = 0.5 * (ay + wy * rate + p.gy)
         az = 0.5 * (az + wz * rate + p.gz)
-    vel[k, 0] = vx + ax * lived
-    vel[k, 1] = vy + ay * lived
-    vel[k, 2] = vz + az * lived
-
-
-@nb.njit(cache=True)
-def from_instant(pos, vel, accel, resting, held, sync, k, t, h, p, flow, drag, counters):
-    """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
-    the kick of the remaining time at the contact point, so a contact costs no order."""
-    sync[k] = t
-    if h > t:
-        kick(pos, vel, accel, resting, held, sync, k, k + 1,
-             (0.5 if p.order == 2 else 1.0) * (h - t), False, p, flow, drag, counters)
+    kin[k, VX] = vx + ax * lived
+    kin[k, VY] = vy + ay * lived
+    kin[k, VZ] = vz + az * lived
 
 
 @nb.njit(cache=True, inline="always")
-def advance(pos, vel, local_time, i, t):
+def from_instant(kin, tag, k, t, h, p, flow, drag, counters):
+    """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
+    the kick of the remaining time at the contact point, so a contact costs no order."""
+    kin[k, SYNC] = t
+    if h > t:
+        kick(kin, tag, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t), False, p, flow, drag,
+             counters)
+
+
+@nb.njit(cache=True, inline="always")
+def advance(kin, i, t):
     """Move shot i on its straight path to time t of the drift (no-op if it is already there)."""
-    dt = t - local_time[i]
+    dt = t - kin[i, LOCAL_TIME]
     if dt > 0.0:
-        pos[i, 0] += vel[i, 0] * dt
-        pos[i, 1] += vel[i, 1] * dt
-        pos[i, 2] += vel[i, 2] * dt
-        local_time[i] = t
+        kin[i, X] += kin[i, VX] * dt
+        kin[i, Y] += kin[i, VY] * dt
+        kin[i, Z] += kin[i, VZ] * dt
+        kin[i, LOCAL_TIME] = t
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def neighbour_cells(c, dims):
     """Index ranges (x0, x1, y0, y1, z0, z1) of cell c and its neighbours in the grid."""
     cz = c % dims[2]
@@ -223,21 +226,21 @@ def neighbour_cells(c, dims):
             max(cz - 1, 0), min(cz + 2, dims[2]))
 
 
-@nb.njit(cache=True)
-def schedule(pos, vel, local_time, version, first, last, h, p, contacts, cell_of, order, start,
-             dims, times, ints, size, later_only):
+@nb.njit(cache=True, inline="always")
+def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only):
     """Queue the next plate contact of shots first..last-1, and their contacts with neighbours,
     within the drift. later_only: pair shot i only with j > i (the initial pass, so each pair is
-    queued once). A range per call, arrays one by one: numba reference-counts array arguments
-    at every call.
-    """
+    queued once)."""
+    cell_of, order, start, dims = cells
+    times, ints, size = queue
     contact = 2.0 * p.radius
     for i in range(first, last):
-        if local_time[i] >= h:  # waiting at the nozzle through this step: no events
+        ti0 = kin[i, LOCAL_TIME]
+        if ti0 >= h:  # waiting at the nozzle through this step: no events
             continue
-        t_plate = local_time[i] + plate_time_of_impact(pos[i, 2], vel[i, 2], p.radius)
+        t_plate = ti0 + plate_time_of_impact(kin[i, Z], kin[i, VZ], p.radius)
         if t_plate < h:
-            push(times, ints, size, t_plate, i, -1, version[i], 0)
+            push(times, ints, size, t_plate, i, -1, tag[i, VERSION], 0)
         if contacts is None:
             continue
         x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims)
@@ -247,51 +250,50 @@ def schedule(pos, vel, local_time, version, first, last, h, p, contacts, cell_of
                     cell = (ax * dims[1] + ay) * dims[2] + az
                     for k in range(start[cell], start[cell + 1]):
                         j = order[k]
-                        if j == i or (later_only and j < i) or local_time[j] >= h:
+                        if j == i or (later_only and j < i) or kin[j, LOCAL_TIME] >= h:
                             continue
-                        t0 = max(local_time[i], local_time[j])  # both extrapolated to t0
-                        ti = t0 - local_time[i]
-                        tj = t0 - local_time[j]
-                        dx = (pos[j, 0] + vel[j, 0] * tj) - (pos[i, 0] + vel[i, 0] * ti)
-                        dy = (pos[j, 1] + vel[j, 1] * tj) - (pos[i, 1] + vel[i, 1] * ti)
-                        dz = (pos[j, 2] + vel[j, 2] * tj) - (pos[i, 2] + vel[i, 2] * ti)
+                        tj0 = kin[j, LOCAL_TIME]
+                        t0 = max(ti0, tj0)  # both extrapolated to t0
+                        ti = t0 - ti0
+                        tj = t0 - tj0
+                        dx = (kin[j, X] + kin[j, VX] * tj) - (kin[i, X] + kin[i, VX] * ti)
+                        dy = (kin[j, Y] + kin[j, VY] * tj) - (kin[i, Y] + kin[i, VY] * ti)
+                        dz = (kin[j, Z] + kin[j, VZ] * tj) - (kin[i, Z] + kin[i, VZ] * ti)
                         hit = t0 + pair_time_of_impact(
-                            dx, dy, dz, vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1],
-                            vel[j, 2] - vel[i, 2], contact)
+                            dx, dy, dz, kin[j, VX] - kin[i, VX], kin[j, VY] - kin[i, VY],
+                            kin[j, VZ] - kin[i, VZ], contact)
                         if hit < h:
-                            push(times, ints, size, hit, i, j, version[i], version[j])
+                            push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
 
 
-@nb.njit(cache=True)
-def plate_impact(pos, vel, resting, impacts, version, shot, i, t, p, counters, hist, ranges,
-                 impact_log):
+@nb.njit(cache=True, inline="always")
+def plate_impact(kin, tag, i, t, p, counters, hist, ranges, impact_log):
     """Shot i reaches the plate at time t: restitution, or rest below the rebound speed."""
-    pos[i, 2] = p.radius  # on the plate exactly: no centre below d/2 beyond round-off
-    vz = vel[i, 2]
+    kin[i, Z] = p.radius  # on the plate exactly: no centre below d/2 beyond round-off
+    vz = kin[i, VZ]
+    tag[i, VERSION] += 1
     if vz >= 0.0:  # the straight drift dipped to the plate, the shot itself is already rising:
-        vel[i, 2] = 0.0  # a touch, not an impact; it lifts off at the next kick
-        resting[i] = True
-        version[i] += 1
+        kin[i, VZ] = 0.0  # a touch, not an impact; it lifts off at the next kick
+        tag[i, RESTING] = 1
         return
-    first = impacts[i] == 0
+    first = tag[i, IMPACTS] == 0
     rebound = -p.restitution * vz
     rests = rebound < p.rest_speed
     if rests:  # the rest of the bounce series: all normal energy, counted as one contact
         transferred = 0.5 * p.mass * vz * vz
-        vel[i, 2] = 0.0
-        resting[i] = True
+        kin[i, VZ] = 0.0
+        tag[i, RESTING] = 1
     else:
         transferred = 0.5 * p.mass * vz * vz * (1.0 - p.restitution * p.restitution)
-        vel[i, 2] = rebound
-    M.record_impact(counters, hist, ranges, impact_log, shot[i], t, pos[i, 0], pos[i, 1],
-                    pos[i, 2], vel[i, 0], vel[i, 1], vz, p.mass, transferred, first, rests)
-    impacts[i] += 1
-    version[i] += 1
+        kin[i, VZ] = rebound
+    M.record_impact(counters, hist, ranges, impact_log, tag[i, SHOT], t, kin[i, X], kin[i, Y],
+                    kin[i, Z], kin[i, VX], kin[i, VY], vz, p.mass, transferred, first, rests)
+    tag[i, IMPACTS] += 1
 
 
 @nb.njit(cache=True)
-def shot_collision(pos, vel, accel, resting, held, sync, version, shot, i, j, t, t_step, h, p,
-                   flow, drag, contacts, counters, hist, ranges, collision_log):
+def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counters, hist, ranges,
+                   collision_log):
     """Shots i and j touch at drift time t (both are there): a collision, or a sustained contact.
 
     A collision exchanges the normal impulse on the instantaneous velocities and is booked.
@@ -300,39 +302,39 @@ def shot_collision(pos, vel, accel, resting, held, sync, version, shot, i, j, t,
     their drift velocities is removed, which, unlike a bounce, cannot re-trigger at the same
     instant; these are counted apart, as the plate's resting contacts are.
     """
-    dx = pos[j, 0] - pos[i, 0]
-    dy = pos[j, 1] - pos[i, 1]
-    dz = pos[j, 2] - pos[i, 2]
+    dx = kin[j, X] - kin[i, X]
+    dy = kin[j, Y] - kin[i, Y]
+    dz = kin[j, Z] - kin[i, Z]
     dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dist == 0.0:  # coincident centres: no line of centres, nothing to exchange
         return
     nx, ny, nz = dx / dist, dy / dist, dz / dist
-    to_instant(pos, vel, accel, sync, i, t, h, p, flow, drag, counters)
-    to_instant(pos, vel, accel, sync, j, t, h, p, flow, drag, counters)
-    vxi, vyi, vzi = vel[i, 0], vel[i, 1], vel[i, 2]
-    vxj, vyj, vzj = vel[j, 0], vel[j, 1], vel[j, 2]
+    to_instant(kin, i, t, h, p, flow, drag, counters)
+    to_instant(kin, j, t, h, p, flow, drag, counters)
+    vxi, vyi, vzi = kin[i, VX], kin[i, VY], kin[i, VZ]
+    vxj, vyj, vzj = kin[j, VX], kin[j, VY], kin[j, VZ]
     approach = (vxi - vxj) * nx + (vyi - vyj) * ny + (vzi - vzj) * nz
     bounce = approach >= p.rest_speed
     if bounce:
-        collide(vel, i, j, nx, ny, nz, p.mass, p.mass, contacts.restitution)
+        collide(kin, i, j, nx, ny, nz, p.mass, p.mass, contacts.restitution, VX)
         M.record_collision(counters, hist, ranges, collision_log, t_step + t,
-                           0.5 * (pos[i, 0] + pos[j, 0]), 0.5 * (pos[i, 1] + pos[j, 1]),
-                           0.5 * (pos[i, 2] + pos[j, 2]), shot[i], shot[j],
+                           0.5 * (kin[i, X] + kin[j, X]), 0.5 * (kin[i, Y] + kin[j, Y]),
+                           0.5 * (kin[i, Z] + kin[j, Z]), tag[i, SHOT], tag[j, SHOT],
                            vxi, vyi, vzi, vxj, vyj, vzj)
-    from_instant(pos, vel, accel, resting, held, sync, i, t, h, p, flow, drag, counters)
-    from_instant(pos, vel, accel, resting, held, sync, j, t, h, p, flow, drag, counters)
+    from_instant(kin, tag, i, t, h, p, flow, drag, counters)
+    from_instant(kin, tag, j, t, h, p, flow, drag, counters)
     if not bounce:
-        collide(vel, i, j, nx, ny, nz, p.mass, p.mass, 0.0)
+        collide(kin, i, j, nx, ny, nz, p.mass, p.mass, 0.0, VX)
         counters[M.SLOW_CONTACTS] += 1.0
     for k in (i, j):
-        if vel[k, 2] != 0.0:
-            resting[k] = False
-        version[k] += 1
+        if kin[k, VZ] != 0.0:
+            tag[k, RESTING] = 0
+        tag[k, VERSION] += 1
 
 
 @nb.njit(cache=True)
-def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step, p, flow, drag,
-            contacts, cell_of, order, start, dims, counters, trajectory_log, trajectory_shots):
+def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, counters, trajectory_log,
+            trajectory_shots):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -344,24 +346,27 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
     """
     count = 0
     for i in range(n):
-        count += held[i]
+        count += tag[i, HELD]
     if count == 0:  # most steps: nothing to allocate
         return
+    cell_of, order, start, dims = cells
     contact = 2.0 * p.radius
     waiting = np.empty(count, np.int64)
+    emitted = np.empty(count, np.int64)
     count = 0
     for i in range(n):
-        if held[i]:
+        if tag[i, HELD]:
             waiting[count] = i
+            emitted[count] = tag[i, SHOT]
             count += 1
-    waiting = waiting[np.argsort(shot[waiting])]  # in emission order
+    waiting = waiting[np.argsort(emitted)]  # in emission order
     blocked = False
     for i in waiting:
         if blocked:  # an earlier shot waits past this step: so does this one
-            local_time[i] = h
+            kin[i, LOCAL_TIME] = h
             counters[M.WAITED] += 1.0
             continue
-        due = local_time[i]
+        due = kin[i, LOCAL_TIME]
         if contacts is not None:
             x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims)
             moved = True
@@ -373,80 +378,85 @@ def release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step
                             cell = (ax * dims[1] + ay) * dims[2] + az
                             for k in range(start[cell], start[cell + 1]):
                                 j = order[k]
-                                if j == i or (held[j] and shot[j] > shot[i]):
+                                if j == i or (tag[j, HELD] and tag[j, SHOT] > tag[i, SHOT]):
                                     continue  # later shots wait for earlier ones
-                                if local_time[j] > due and shot[j] < shot[i]:
-                                    due = local_time[j]  # an earlier shot waited: keep order
+                                tj0 = kin[j, LOCAL_TIME]
+                                if tj0 > due and tag[j, SHOT] < tag[i, SHOT]:
+                                    due = tj0  # an earlier shot waited: keep order
                                     moved = True
                                     continue
-                                tj = due - local_time[j]
-                                dx = pos[j, 0] + vel[j, 0] * tj - pos[i, 0]
-                                dy = pos[j, 1] + vel[j, 1] * tj - pos[i, 1]
-                                dz = pos[j, 2] + vel[j, 2] * tj - pos[i, 2]
+                                tj = due - tj0
+                                dx = kin[j, X] + kin[j, VX] * tj - kin[i, X]
+                                dy = kin[j, Y] + kin[j, VY] * tj - kin[i, Y]
+                                dz = kin[j, Z] + kin[j, VZ] * tj - kin[i, Z]
                                 gap = dx * dx + dy * dy + dz * dz - contact * contact
-                                if gap >= -1e-9 * contact * contact or local_time[j] > due:
+                                if gap >= -1e-9 * contact * contact or tj0 > due:
                                     continue  # clear (to round-off), or not there yet
-                                a = vel[j, 0] ** 2 + vel[j, 1] ** 2 + vel[j, 2] ** 2
-                                b = dx * vel[j, 0] + dy * vel[j, 1] + dz * vel[j, 2]
+                                a = kin[j, VX] ** 2 + kin[j, VY] ** 2 + kin[j, VZ] ** 2
+                                b = dx * kin[j, VX] + dy * kin[j, VY] + dz * kin[j, VZ]
                                 if a == 0.0:
                                     due = h  # a shot at rest on the exit: wait a step
                                 else:  # the later root: when j leaves the spot
                                     due += (-b + math.sqrt(b * b - a * gap)) / a
                                 moved = True
         if due >= h:
-            local_time[i] = h  # no events this step; try again at the next one
+            kin[i, LOCAL_TIME] = h  # no events this step; try again at the next one
             counters[M.WAITED] += 1.0
             blocked = True
             continue
-        held[i] = False
-        local_time[i] = due
-        sync[i] = due
-        kick(pos, vel, accel, resting, held, sync, i, i + 1,
-             (0.5 if p.order == 2 else 1.0) * (h - due), False, p, flow, drag, counters)
+        tag[i, HELD] = 0
+        kin[i, LOCAL_TIME] = due
+        kin[i, SYNC] = due
+        kick(kin, tag, i, i + 1, (0.5 if p.order == 2 else 1.0) * (h - due), False, p, flow, drag,
+             counters)
         if trajectory_log is not None:
-            if shot[i] < trajectory_shots:
-                trajectory_log.append((float(shot[i]), t_step + due, pos[i, 0], pos[i, 1],
-                                       pos[i, 2]))
+            if tag[i, SHOT] < trajectory_shots:
+                trajectory_log.append((float(tag[i, SHOT]), t_step + due, kin[i, X], kin[i, Y],
+                                       kin[i, Z]))
 
 
 @nb.njit(cache=True)
-def drift(pos, vel, accel, local_time, sync, resting, held, impacts, version, shot, n, h, t_step,
-          p, flow, drag, contacts, times, ints, size, counters, hist, ranges, impact_log,
-          collision_log, trajectory_log, trajectory_shots):
+def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
+          impact_log, collision_log, trajectory_log, trajectory_shots):
     """Move the n shots in flight on straight paths over the step that starts at t_step,
-    resolving every contact in time order. Returns the (possibly grown) queue arrays."""
+    resolving every contact in time order. Returns the (possibly grown) queue."""
+    times, ints, size = queue
     start_time = 0.0
     released = False
     no_cells = np.empty(0, np.int64)
-    cell_of, order, start, dims = no_cells, no_cells, no_cells, np.ones(3, np.int64)
+    cells = (no_cells, no_cells, no_cells, np.ones(3, np.int64))
     while True:
         size[0] = 0
-        # per-axis speed bounds: a pair can only meet within the drift if, on every axis, its
-        # centres start closer than 2r + 2 bound_k (h - start); the jet moves mostly along z,
-        # so cells flat across it hold far fewer candidates than cubes would
-        bx = 0.0
-        by = 0.0
-        bz = 0.0
+        # per-axis bounds on the velocities about their mid-range c: a pair can only meet
+        # within the drift if, on every axis, its centres start closer than
+        # 2r + 2 bound_k (h - start), since |v_i - v_j| <= |v_i - c| + |v_j - c|; the jet moves
+        # mostly along z, so cells flat across it hold far fewer candidates than cubes would,
+        # and the mid-range (shots falling, others rebounding) narrows them along z
+        lo_x, lo_y, lo_z = np.inf, np.inf, np.inf
+        hi_x, hi_y, hi_z = -np.inf, -np.inf, -np.inf
         for i in range(n):
-            bx = max(bx, abs(vel[i, 0]))
-            by = max(by, abs(vel[i, 1]))
-            bz = max(bz, abs(vel[i, 2]))
+            lo_x = min(lo_x, kin[i, VX])
+            lo_y = min(lo_y, kin[i, VY])
+            lo_z = min(lo_z, kin[i, VZ])
+            hi_x = max(hi_x, kin[i, VX])
+            hi_y = max(hi_y, kin[i, VY])
+            hi_z = max(hi_z, kin[i, VZ])
+        cx, cy, cz = 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y), 0.5 * (lo_z + hi_z)
+        bx, by, bz = 0.5 * (hi_x - lo_x), 0.5 * (hi_y - lo_y), 0.5 * (hi_z - lo_z)
         floor = AXIS_FLOOR * math.sqrt(bx * bx + by * by + bz * bz)  # keeps restarts rare
         bx = SPEED_MARGIN * max(bx, floor) + 1e-9
         by = SPEED_MARGIN * max(by, floor) + 1e-9
         bz = SPEED_MARGIN * max(bz, floor) + 1e-9
         if contacts is not None:
             span = 2.0 * (h - start_time)
-            cell_of, order, start, dims = build_cells(
-                pos, n, 2.0 * p.radius + bx * span, 2.0 * p.radius + by * span,
-                2.0 * p.radius + bz * span, contacts.max_cells_per_shot * n + 64)
+            cells = build_cells(kin, n, 2.0 * p.radius + bx * span, 2.0 * p.radius + by * span,
+                                2.0 * p.radius + bz * span, contacts.max_cells_per_shot * n + 64)
         if start_time == 0.0 and not released:
-            release(pos, vel, accel, local_time, sync, resting, held, shot, n, h, t_step, p, flow,
-                    drag, contacts, cell_of, order, start, dims, counters, trajectory_log,
-                    trajectory_shots)
+            release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, counters,
+                    trajectory_log, trajectory_shots)
             released = True
-        schedule(pos, vel, local_time, version, 0, n, h, p, contacts, cell_of, order, start,
-                 dims, times, ints, size, True)
+        queue = (times, ints, size)
+        schedule(kin, tag, 0, n, h, p, contacts, cells, queue, True)
         if size[1]:  # the queue overflowed: grow it and schedule again
             times, ints = grow(times, ints)
             size[1] = 0
@@ -455,33 +465,30 @@ def drift(pos, vel, accel, local_time, sync, resting, held, impacts, version, sh
         events = 0
         while size[0] > 0:
             t, i, j, vi, vj = pop(times, ints, size)
-            if version[i] != vi or (j >= 0 and version[j] != vj):
+            if tag[i, VERSION] != vi or (j >= 0 and tag[j, VERSION] != vj):
                 continue  # stale: one of the shots has had another contact since
             events += 1
             if events > EVENTS_PER_SHOT_LIMIT * n:
                 counters[M.EVENT_LIMIT_HITS] += 1.0
                 break
-            advance(pos, vel, local_time, i, t)
+            advance(kin, i, t)
             if j < 0:
-                to_instant(pos, vel, accel, sync, i, t, h, p, flow, drag, counters)
-                plate_impact(pos, vel, resting, impacts, version, shot, i, t_step + t, p,
-                             counters, hist, ranges, impact_log)
-                from_instant(pos, vel, accel, resting, held, sync, i, t, h, p, flow, drag,
-                             counters)
-                schedule(pos, vel, local_time, version, i, i + 1, h, p, contacts, cell_of, order,
-                         start, dims, times, ints, size, False)
+                to_instant(kin, i, t, h, p, flow, drag, counters)
+                plate_impact(kin, tag, i, t_step + t, p, counters, hist, ranges, impact_log)
+                from_instant(kin, tag, i, t, h, p, flow, drag, counters)
+                schedule(kin, tag, i, i + 1, h, p, contacts, cells, queue, False)
+                if contacts is not None and abs(kin[i, VZ] - cz) > bz:
+                    restart = t  # its rebound leaves the cells' bounds: re-grid from here
             if contacts is not None:  # (a None test, so numba prunes it without contacts)
                 if j >= 0:
-                    advance(pos, vel, local_time, j, t)
-                    shot_collision(pos, vel, accel, resting, held, sync, version, shot, i, j,
-                                   t, t_step, h, p, flow, drag, contacts, counters, hist,
-                                   ranges, collision_log)
+                    advance(kin, j, t)
+                    shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts,
+                                   counters, hist, ranges, collision_log)
                     for k in (i, j):
-                        schedule(pos, vel, local_time, version, k, k + 1, h, p, contacts,
-                                 cell_of, order, start, dims, times, ints, size, False)
-                        if (abs(vel[k, 0]) > bx or abs(vel[k, 1]) > by
-                                or abs(vel[k, 2]) > bz):
-                            restart = t  # faster than the cells allow for: re-grid from here
+                        schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, False)
+                        if (abs(kin[k, VX] - cx) > bx or abs(kin[k, VY] - cy) > by
+                                or abs(kin[k, VZ] - cz) > bz):
+                            restart = t  # beyond the cells' bounds: re-grid from here
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
                 restart = t
             if restart >= 0.0:
@@ -489,15 +496,15 @@ def drift(pos, vel, accel, local_time, sync, resting, held, impacts, version, sh
         if restart < 0.0:
             break
         for k in range(n):
-            advance(pos, vel, local_time, k, restart)
+            advance(kin, k, restart)
         start_time = restart
         if size[1]:
             times, ints = grow(times, ints)
             size[1] = 0
     for i in range(n):
-        advance(pos, vel, local_time, i, h)
-        local_time[i] = 0.0
-    return times, ints
+        advance(kin, i, h)
+        kin[i, LOCAL_TIME] = 0.0
+    return times, ints, size
 
 
 @nb.njit(cache=True)
@@ -505,12 +512,9 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
         ranges, impact_log, collision_log, trajectory_log, trajectory_shots, trajectory_stride):
     """Step until every shot has left (DONE), the time limit (TIME_LIMIT), or the kernel needs
     room (NEED_ROOM) or the next chunk of shots (NEED_SHOTS). Returns (code, queue)."""
-    pos, vel, accel, local_time, sync = s.pos, s.vel, s.accel, s.local_time, s.sync
-    shot, resting, impacts, version, clock = s.shot, s.resting, s.impacts, s.version, s.clock
-    held = s.held
-    times, ints, size = queue
+    kin, tag, clock = s.kin, s.tag, s.clock
     h = p.step
-    capacity = shot.size
+    capacity = kin.shape[0]
     n_inj = inj_times.size
     code = DONE
     while True:
@@ -524,16 +528,17 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             if n == capacity:
                 break
             born = max(inj_times[nxt] - t, 0.0)
+            for c in range(KIN_COLUMNS):
+                kin[n, c] = 0.0
             for k in range(3):
-                pos[n, k] = inj_states[nxt, k]
-                vel[n, k] = inj_states[nxt, 3 + k]
-            local_time[n] = born
-            sync[n] = born
-            shot[n] = int(counters[M.EMITTED])
-            resting[n] = False
-            held[n] = True  # it leaves in the drift, once its exit spot is clear (release)
-            impacts[n] = 0
-            version[n] = 0
+                kin[n, X + k] = inj_states[nxt, k]
+                kin[n, VX + k] = inj_states[nxt, 3 + k]
+            kin[n, LOCAL_TIME] = born
+            kin[n, SYNC] = born
+            for c in range(TAG_COLUMNS):
+                tag[n, c] = 0
+            tag[n, SHOT] = int(counters[M.EMITTED])
+            tag[n, HELD] = 1  # it leaves in the drift, once its exit spot is clear (release)
             counters[M.EMITTED] += 1.0
             n += 1
             nxt += 1
@@ -549,10 +554,8 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             if nxt < n_inj:
                 continue
             break
-        times, ints = drift(pos, vel, accel, local_time, sync, resting, held, impacts, version,
-                            shot, n, h, t, p, flow, drag, contacts, times, ints, size, counters,
-                            hist, ranges, impact_log, collision_log, trajectory_log,
-                            trajectory_shots)
+        queue = drift(kin, tag, n, h, t, p, flow, drag, contacts, queue, counters, hist, ranges,
+                      impact_log, collision_log, trajectory_log, trajectory_shots)
         t += h
         clock[T] = t
         clock[STEP] += 1.0
@@ -561,30 +564,25 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
         stride_step = int(clock[STEP]) % trajectory_stride == 0
         i = n - 1
         while i >= 0:  # backwards, so swap-removal never skips a shot
-            gone = math.sqrt(pos[i, 0] ** 2 + pos[i, 1] ** 2) > p.half_width or (
-                pos[i, 2] > p.standoff and vel[i, 2] > 0.0)
+            gone = math.sqrt(kin[i, X] ** 2 + kin[i, Y] ** 2) > p.half_width or (
+                kin[i, Z] > p.standoff and kin[i, VZ] > 0.0)
             if trajectory_log is not None:  # (a shot waiting at the nozzle has no path yet)
-                if shot[i] < trajectory_shots and (stride_step or gone) and not held[i]:
-                    trajectory_log.append((float(shot[i]), t, pos[i, 0], pos[i, 1], pos[i, 2]))
+                if tag[i, SHOT] < trajectory_shots and (stride_step or gone) and not tag[i, HELD]:
+                    trajectory_log.append((float(tag[i, SHOT]), t, kin[i, X], kin[i, Y],
+                                           kin[i, Z]))
             if gone:
-                if impacts[i] == 0:
+                if tag[i, IMPACTS] == 0:
                     counters[M.NEVER_REACHED] += 1.0
                 last = n - 1  # swap-remove: the shot in the last slot takes slot i
-                for k in range(3):
-                    pos[i, k] = pos[last, k]
-                    vel[i, k] = vel[last, k]
-                    accel[i, k] = accel[last, k]
-                sync[i] = sync[last]
-                shot[i] = shot[last]
-                resting[i] = resting[last]
-                held[i] = held[last]
-                impacts[i] = impacts[last]
-                version[i] = version[last]
+                for c in range(KIN_COLUMNS):
+                    kin[i, c] = kin[last, c]
+                for c in range(TAG_COLUMNS):
+                    tag[i, c] = tag[last, c]
                 n -= 1
             i -= 1
-        kick(pos, vel, accel, resting, held, sync, 0, n, h, True, p, flow, drag, counters)
+        kick(kin, tag, 0, n, h, True, p, flow, drag, counters)
         clock[ACTIVE] = n
         if t >= p.max_time:
             code = TIME_LIMIT
             break
-    return code, (times, ints, size)
+    return code, queue

@@ -30,7 +30,7 @@ def grow(times: np.ndarray, ints: np.ndarray):
     return bigger_t, bigger_i
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def push(times, ints, size, t, i, j, vi, vj):
     """Insert an event; when the queue is full, drop it and set the overflow flag."""
     n = size[0]
@@ -54,7 +54,7 @@ def push(times, ints, size, t, i, j, vi, vj):
     size[0] = n + 1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def pop(times, ints, size):
     """Remove the earliest event; returns (t, i, j, version_i, version_j)."""
     t = times[0]

@@ -61,7 +61,7 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
                             contacts, queue, counters, hist, ranges, impact_log, collision_log,
                             trajectory_log, sc.trajectories, sc.trajectory_stride)
         if code == K.NEED_ROOM:
-            state = K.grow_state(state, 2 * len(state.shot))
+            state = K.grow_state(state, 2 * len(state.kin))
         elif code == K.NEED_SHOTS:
             times, states = nozzle.sample(CHUNK_SHOTS)
             state.clock[K.NEXT] = 0

@@ -307,11 +307,17 @@ def test_shots_pressed_together_slower_than_the_rebound_threshold_stay_in_contac
 
 
 def test_a_slow_bouncy_scene_ends_within_the_default_time_limit():
-    # a Table 2 run (d 0.85, D 9.5, H 150, C_R 0.9, 7.78 m/s) whose last shot bounces for about
-    # 3 s far from the axis, where the wall jet is weak, before it rests and slides out
-    res = simulate({"seed": 1409485928, "shot": {"diameter_mm": 0.85},
-                    "nozzle": {"rate_shots_s": 1951.5, "standoff_mm": 150,
-                               "exit_velocity_m_s": 7.78},
-                    "plate": {"restitution": 0.9}, "outputs": {"events": False}})
+    # a shot dropped from 150 mm at C_R 0.9, drifting sideways at 2 cm/s in still air: its
+    # bounce series lasts 2 v0 / (g (1 - C_R)) = 3.5 s (v0 = 1.7 m/s), about ln(0.05 / v0) /
+    # ln(0.9) = 33 impacts down to the rest speed, before it slides off the plate; the old
+    # limit (emission + 2 s) cut such runs (a Table 2 corner did: d 0.85, C_R 0.9, 7.78 m/s)
+    scene = {"shot": {"diameter_mm": 0.85}, "nozzle": {"standoff_mm": 150},
+             "plate": {"restitution": 0.9},
+             "physics": {"jet": False, "shot_collisions": False},
+             "injection": {"initial_states": [[0.02, 0.15, 0.02, 0.0]]},
+             "outputs": {"events": False}}
+    res = simulate(scene)
     assert res.status == "success", res.message
-    assert res.metrics["simulated_time_s"] > 2.5
+    assert res.metrics["simulated_time_s"] > 3.5
+    assert res.metrics["plate_impacts"] == pytest.approx(33, abs=1)
+    assert res.metrics["resting_contacts"] == 1
