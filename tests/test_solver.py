@@ -321,3 +321,20 @@ def test_a_slow_bouncy_scene_ends_within_the_default_time_limit():
     assert res.metrics["simulated_time_s"] > 3.5
     assert res.metrics["plate_impacts"] == pytest.approx(33, abs=1)
     assert res.metrics["resting_contacts"] == 1
+
+
+def test_cached_machine_code_is_dropped_when_any_solver_source_changes(tmp_path):
+    from solver import drop_stale_machine_code
+
+    (tmp_path / "kernel.py").write_text("x = 1\n")
+    (tmp_path / "drag.py").write_text("cd = 0.445\n")
+    cache = tmp_path / "__pycache__"
+    drop_stale_machine_code(tmp_path)  # stamps the sources
+    compiled = [cache / "kernel.run-1.py311.nbi", cache / "kernel.run-1.py311.1.nbc"]
+    for f in compiled:
+        f.write_bytes(b"machine code")
+    drop_stale_machine_code(tmp_path)  # nothing changed: kept
+    assert all(f.exists() for f in compiled)
+    (tmp_path / "drag.py").write_text("cd = 0.9\n")  # a module the kernel inlines
+    drop_stale_machine_code(tmp_path)
+    assert not any(f.exists() for f in compiled)
