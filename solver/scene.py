@@ -128,13 +128,17 @@ def with_paths(scene: Mapping, assignments: Mapping[str, Any]) -> dict:
     return out
 
 
+# every proper prefix of a schema key ("nozzle", "outputs", ...): the keys that are sections
+SECTIONS = frozenset(key.rsplit(".", k)[0] for key in SCHEMA for k in range(1, key.count(".") + 1))
+
+
 def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in tree.items():
         path = f"{prefix}{key}"
         if not isinstance(key, str):
             raise SceneError(f"scene key {path!r} must be a string")
-        is_section = any(p.startswith(path + ".") for p in SCHEMA)
+        is_section = path in SECTIONS
         if isinstance(value, Mapping) and is_section:
             flat.update(_flatten(value, path + "."))
         elif is_section and path not in SCHEMA:
