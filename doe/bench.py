@@ -48,11 +48,14 @@ REFERENCE_3D = {**REFERENCE, "dimension": 3}
 PARTS = ("scene", "switches", "scaling", "study", "warmup", "baseline", "large", "sobol")
 DEFAULT_PARTS = ("scene", "switches", "scaling", "study", "warmup", "baseline")
 OPT_IN = ("large", "sobol")
-# Mean residence time of a shot in the reference scene (emission to leaving): a jet at rate
-# target / RESIDENCE has about `target` shots in flight in its steady state.
-RESIDENCE_S = {2: 0.011, 3: 0.012}
 SCALING_TARGETS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
-SCALING_TIME_S = 0.04  # simulated time of a scaling run: ramp-up plus ~3 residence times
+SCALING_TIME_S = 0.004  # simulated time of a scaling run: 20 steps, the cloud falls ~110 mm
+# A cloud at the reference jet's density in flight (93 shots in ~190 cm3 in 3D, 21 in ~70 cm2
+# of the planar section), in a slab 20-110 mm above the plate, falling at the exit speed with
+# a 7 m/s spread: its size grows with the shots, its density does not.
+CLOUD_DENSITY = {3: 0.5e6, 2: 0.3e4}  # shots per m3 (3D), per m2 (2D)
+CLOUD_SLAB_M = (0.02, 0.11)
+PLATE_HALF_WIDTH_MAX_M = 10.0  # the scene schema's limit (plate.half_width_mm)
 SHOTS_PER_S_TARGET = 1e5
 LARGE_SHOTS = (10_000, 100_000, 1_000_000)
 LARGE_TARGET_S = 120.0
@@ -140,9 +143,11 @@ def _python_child(task: str, payload: Mapping, timeout: float | None) -> tuple[l
 def _child(task: str, payload_json: str) -> None:
     """Entry point of the measurement subprocesses (one JSON line per measurement)."""
     payload = json.loads(payload_json)
-    if task == "scaling":
-        simulate(payload["warm"])  # compile / load this specialisation first
-        scene = payload["scene"]
+    if task == "scaling":  # the scene is built here: a large cloud's states pass no argv limit
+        cloud = payload["cloud"]
+        simulate(_with(scaling_scene(*cloud[:3], sim_time=cloud[3], seed=2),
+                       solver={"max_time_s": 0.0004}))  # compile / load this specialisation
+        scene = scaling_scene(*cloud[:3], sim_time=cloud[3])
         kernels, totals, result = [], [], None
         start_all = time.perf_counter()
         for _ in range(payload["repeats"]):
@@ -368,12 +373,33 @@ def switches_part(repeats: int = 7, shots: int = 250) -> Section:
                    body, rows)
 
 
+def cloud_size(dimension: int, count: int) -> tuple[float, float]:
+    """(side of the cloud's square or line, the plate half-width that holds it), m."""
+    thickness = CLOUD_SLAB_M[1] - CLOUD_SLAB_M[0]
+    side = (count / (CLOUD_DENSITY[dimension] * thickness)) ** (1.0 / (dimension - 1))
+    return side, 0.5 * side * math.sqrt(dimension - 1) + 0.05  # the cloud's corners, a margin
+
+
 def scaling_scene(dimension: int, target: float, collisions: bool,
-                  sim_time: float = SCALING_TIME_S) -> dict:
-    """A dense jet: the reference scene at the emission rate that keeps about `target` shots in
-    flight, cut at `sim_time` (ramp-up plus steady state); events off."""
-    return _with({"dimension": dimension, "shots": 10**9, "seed": 1},
-                 nozzle={"rate_shots_s": target / RESIDENCE_S[dimension]},
+                  sim_time: float = SCALING_TIME_S, seed: int = 1) -> dict | None:
+    """A cloud of `target` shots at the reference jet's density (CLOUD_DENSITY), all released
+    at t = 0 in a slab above the plate, falling at the reference exit speed with a spread,
+    through the reference jet's air, cut at `sim_time`; events off. Its cost per step against
+    its size is the contact search's scaling at a fixed density. None if the cloud would need
+    a plate wider than the scene schema allows."""
+    count = int(target)
+    side, half_width = cloud_size(dimension, count)
+    if half_width > PLATE_HALF_WIDTH_MAX_M:
+        return None
+    rng = np.random.default_rng(seed)
+    lateral = rng.uniform(-0.5 * side, 0.5 * side, (count, dimension - 1))
+    height = rng.uniform(*CLOUD_SLAB_M, (count, 1))
+    velocity = rng.normal(0.0, 7.0, (count, dimension))
+    velocity[:, -1] -= 28.0
+    states = np.hstack([lateral, height, velocity])
+    return _with({"dimension": dimension, "seed": seed,
+                  "injection": {"initial_states": states.tolist()}},
+                 plate={"half_width_mm": half_width * 1e3},
                  solver={"max_time_s": sim_time},
                  physics={"shot_collisions": collisions}, outputs={"events": False})
 
@@ -393,11 +419,12 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
         for collisions in (False, True):
             series = f"{dimension}D, collisions {'on' if collisions else 'off'}"
             for target in targets:
-                scene = scaling_scene(dimension, target, collisions, sim_time)
-                warm = _with(scene, solver={"max_time_s": 0.002})
+                if cloud_size(dimension, int(target))[1] > PLATE_HALF_WIDTH_MAX_M:
+                    break  # the cloud would need a plate wider than the schema's
                 got, finished = _python_child(
-                    "scaling", {"scene": scene, "warm": warm, "repeats": repeats,
-                                "budget_s": 0.5 * point_timeout}, point_timeout)
+                    "scaling", {"cloud": [dimension, target, collisions, sim_time],
+                                "repeats": repeats, "budget_s": 0.5 * point_timeout},
+                    point_timeout)
                 if not got:
                     rows.append({"series": series, "dimension": dimension,
                                  "collisions": collisions, "target": target,
@@ -405,7 +432,7 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
                     break
                 g = got[0]
                 rows.append({"series": series, "dimension": dimension, "collisions": collisions,
-                             "target": target, "rate_shots_s": scene["nozzle"]["rate_shots_s"],
+                             "target": target,
                              "in_flight": g["shot_steps"] / g["steps"],
                              "us_per_step": g["kernel_s"] / g["steps"] * 1e6,
                              "ns_per_shot_step": g["kernel_s"] / g["shot_steps"] * 1e9,
@@ -441,12 +468,16 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
                  + (f"{f['slope_1e3']:.2f}" if f["slope_1e3"] is not None else "n/a")
                  for series, f in fits.items()]
     body = "\n".join([
-        f"Dense jets: the reference scene (events off) with the emission rate raised so that "
-        f"about the target number of shots is in flight, cut at {sim_time * 1e3:.0f} ms of "
-        f"simulated time ({sim_time / 200e-6:.0f} steps: ramp-up and steady state). Each point "
-        f"in a fresh process after a warm-up run; median kernel time of up to {repeats} runs "
-        f"(fewer when a run is long). Cost per step = kernel time / steps; shots in flight = "
-        f"shot-steps / steps.",
+        f"Clouds of 1e2 to 1e5 shots at the reference jet's density in flight (3D: "
+        f"{CLOUD_DENSITY[3] / 1e6:g} per cm3; 2D: {CLOUD_DENSITY[2] / 1e4:g} per cm2 of the "
+        f"planar section), released at once in a slab {CLOUD_SLAB_M[0] * 1e3:.0f}-"
+        f"{CLOUD_SLAB_M[1] * 1e3:.0f} mm above the plate, falling at 28 m/s with a 7 m/s "
+        f"spread through the reference jet's air, for {sim_time * 1e3:g} ms "
+        f"({sim_time / 200e-6:.0f} steps: most reach the plate, rebound and collide); the "
+        f"cloud widens with its size, its density does not (2D stops where the plate would "
+        f"pass the schema's {PLATE_HALF_WIDTH_MAX_M:g} m). Each point in a fresh process "
+        f"after a warm-up run; median kernel time of up to {repeats} runs (fewer when a run is "
+        f"long). Cost per step = kernel time / steps; shots in flight = shot-steps / steps.",
         "",
         _table(["series", "target in flight", "mean in flight", "us per step",
                 "ns per shot-step", "collisions per shot-step",
@@ -456,13 +487,10 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
         "",
         *fit_lines,
         "",
-        "A raised emission rate at a fixed geometry also raises the density, so with "
-        "collisions on the collisions per shot-step grow with the shots in flight: part of any "
-        "growth beyond slope 1 is physics (more contacts to resolve), the rest is the contact "
-        "search (candidates per shot grow with the density times the cell volume). If the "
-        "excess cost per collision stays flat while the sizes grow, the growth is the "
-        "collisions' number (physics) times a fixed cost per collision (its re-scheduling "
-        "against the neighbours in the cells).",
+        "At a fixed density the candidates per shot, and so the cost per shot-step, stay "
+        "flat: the contact search is linear. A denser jet (a higher emission rate, or a wide "
+        "nozzle whose shots pile up in the wall jet) costs more per shot-step because it holds "
+        "more contacts, which is physics: compare the collisions per shot-step.",
     ])
     return Section("scaling", "Cost per step against shots in flight", body, rows, figures)
 

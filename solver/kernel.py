@@ -39,8 +39,8 @@ from solver.queue import grow, pop, push
 # kernel return codes
 DONE, TIME_LIMIT, NEED_ROOM, NEED_SHOTS = 0, 1, 2, 3
 
-SPEED_MARGIN = 1.25  # the cell reach's margin on the velocity bounds (a kick within a drift)
-AXIS_FLOOR = 0.25  # each axis' velocity bound is at least this share of the bounds' norm
+SPEED_MARGIN = 1.25  # the margin of the velocity bounds (a kick within a drift)
+OUTLIER_SIGMAS = 3.0  # shots beyond this many rms from the mean velocity (on an axis) are fast
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 
 Params = namedtuple("Params", [
@@ -56,13 +56,15 @@ Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot"])
 # a kick. kin (float64) columns: position; drift velocity; the mean acceleration of the last
 # kick; the shot's time within the drift; sync, the drift time of its last kick (0, its release
 # from the nozzle, or its last contact), from which to_instant rebuilds the instantaneous
-# velocity at a contact.
-X, Y, Z, VX, VY, VZ, AX, AY, AZ, LOCAL_TIME, SYNC = range(11)
-KIN_COLUMNS = 11
+# velocity at a contact; and the shot's per-axis bound on |v - c| (c: the velocities' mid-range)
+# over the rest of the drift, which sets how far the contact search looks (see drift).
+X, Y, Z, VX, VY, VZ, AX, AY, AZ, LOCAL_TIME, SYNC, BX, BY, BZ = range(14)
+KIN_COLUMNS = 14
 # tag (int64) columns: emission number; resting on the plate; held (waiting at the nozzle);
-# plate impacts so far; version, bumped at every contact (stale events are skipped)
-SHOT, RESTING, HELD, IMPACTS, VERSION = range(5)
-TAG_COLUMNS = 5
+# plate impacts so far; version, bumped at every contact (stale events are skipped); fast (its
+# bound exceeds the bulk's on some axis this drift)
+SHOT, RESTING, HELD, IMPACTS, VERSION, FAST = range(6)
+TAG_COLUMNS = 6
 State = namedtuple("State", ["kin", "tag", "clock"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
@@ -217,22 +219,47 @@ def advance(kin, i, t):
 
 
 @nb.njit(cache=True, inline="always")
-def neighbour_cells(c, dims):
-    """Index ranges (x0, x1, y0, y1, z0, z1) of cell c and its neighbours in the grid."""
+def neighbour_cells(c, dims, mx, my, mz):
+    """Index ranges (x0, x1, y0, y1, z0, z1) of the cells within (mx, my, mz) cells of cell c."""
     cz = c % dims[2]
     cy = (c // dims[2]) % dims[1]
     cx = c // (dims[2] * dims[1])
-    return (max(cx - 1, 0), min(cx + 2, dims[0]), max(cy - 1, 0), min(cy + 2, dims[1]),
-            max(cz - 1, 0), min(cz + 2, dims[2]))
+    return (max(cx - mx, 0), min(cx + mx + 1, dims[0]), max(cy - my, 0),
+            min(cy + my + 1, dims[1]), max(cz - mz, 0), min(cz + mz + 1, dims[2]))
 
 
 @nb.njit(cache=True, inline="always")
-def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only):
-    """Queue the next plate contact of shots first..last-1, and their contacts with neighbours,
-    within the drift. later_only: pair shot i only with j > i (the initial pass, so each pair is
-    queued once)."""
+def reach_cells(bound, fast_bound, span, side, radius):
+    """How many cells a fast shot's search must reach on one axis: its pairs with any shot,
+    whose bound is at most fast_bound, start within 2r + (bound + fast_bound) span."""
+    return max(1, int(math.ceil((2.0 * radius + (bound + fast_bound) * span) / side)))
+
+
+@nb.njit(cache=True, inline="always")
+def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, contact):
+    """Drift time at which shots i and j (at their positions at drift times ti0, tj0) touch;
+    inf if they do not. Scalars only, so the search loops can inline it for free."""
+    t0 = max(ti0, tj0)  # both extrapolated to t0
+    ti = t0 - ti0
+    tj = t0 - tj0
+    return t0 + pair_time_of_impact(
+        (xj + vxj * tj) - (xi + vxi * ti), (yj + vyj * tj) - (yi + vyi * ti),
+        (zj + vzj * tj) - (zi + vzi * ti), vxj - vxi, vyj - vyi, vzj - vzi, contact)
+
+
+@nb.njit(cache=True, inline="always")
+def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fast, n_fast,
+             grid):
+    """Queue the next plate contact of shots first..last-1, and their contacts with other shots,
+    within the drift. later_only: the initial pass, which queues each pair once.
+
+    Bulk shots look one cell around; a fast shot looks as far as its bound and the fastest
+    shot's need, so it finds every partner it can meet, and its pairs are its own to queue. A
+    bulk shot rescheduled after a contact checks the fast ones directly (they are few).
+    """
     cell_of, order, start, dims = cells
     times, ints, size = queue
+    span, side_x, side_y, side_z, fast_x, fast_y, fast_z = grid
     contact = 2.0 * p.radius
     for i in range(first, last):
         ti0 = kin[i, LOCAL_TIME]
@@ -243,27 +270,42 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only):
             push(times, ints, size, t_plate, i, -1, tag[i, VERSION], 0)
         if contacts is None:
             continue
-        x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims)
+        i_fast = tag[i, FAST]
+        mx, my, mz = 1, 1, 1
+        if i_fast:
+            mx = reach_cells(kin[i, BX], fast_x, span, side_x, p.radius)
+            my = reach_cells(kin[i, BY], fast_y, span, side_y, p.radius)
+            mz = reach_cells(kin[i, BZ], fast_z, span, side_z, p.radius)
+        x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
         for ax in range(x0, x1):
             for ay in range(y0, y1):
                 for az in range(z0, z1):
                     cell = (ax * dims[1] + ay) * dims[2] + az
                     for k in range(start[cell], start[cell + 1]):
                         j = order[k]
-                        if j == i or (later_only and j < i) or kin[j, LOCAL_TIME] >= h:
+                        if j == i or kin[j, LOCAL_TIME] >= h:
                             continue
-                        tj0 = kin[j, LOCAL_TIME]
-                        t0 = max(ti0, tj0)  # both extrapolated to t0
-                        ti = t0 - ti0
-                        tj = t0 - tj0
-                        dx = (kin[j, X] + kin[j, VX] * tj) - (kin[i, X] + kin[i, VX] * ti)
-                        dy = (kin[j, Y] + kin[j, VY] * tj) - (kin[i, Y] + kin[i, VY] * ti)
-                        dz = (kin[j, Z] + kin[j, VZ] * tj) - (kin[i, Z] + kin[i, VZ] * ti)
-                        hit = t0 + pair_time_of_impact(
-                            dx, dy, dz, kin[j, VX] - kin[i, VX], kin[j, VY] - kin[i, VY],
-                            kin[j, VZ] - kin[i, VZ], contact)
+                        if tag[j, FAST] and not i_fast:
+                            continue  # a fast shot queues its own pairs
+                        if later_only and j < i and tag[j, FAST] == i_fast:
+                            continue  # queued from j's side
+                        hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                                       kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z],
+                                       kin[j, VX], kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME],
+                                       contact)
                         if hit < h:
                             push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
+        if i_fast or later_only:
+            continue
+        for q in range(n_fast):
+            j = fast[q]
+            if j == i or kin[j, LOCAL_TIME] >= h:
+                continue
+            hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY], kin[i, VZ],
+                           ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX], kin[j, VY],
+                           kin[j, VZ], kin[j, LOCAL_TIME], contact)
+            if hit < h:
+                push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
 
 
 @nb.njit(cache=True, inline="always")
@@ -333,8 +375,8 @@ def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counte
 
 
 @nb.njit(cache=True)
-def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, counters, trajectory_log,
-            trajectory_shots):
+def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast, counters,
+            trajectory_log, trajectory_shots):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -351,6 +393,7 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, counters, tr
         return
     cell_of, order, start, dims = cells
     contact = 2.0 * p.radius
+    near = np.empty(n + n_fast, np.int64)  # the shots that may cover a waiting shot's spot
     waiting = np.empty(count, np.int64)
     emitted = np.empty(count, np.int64)
     count = 0
@@ -368,37 +411,47 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, counters, tr
             continue
         due = kin[i, LOCAL_TIME]
         if contacts is not None:
-            x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims)
+            count = 0  # its cell's neighbours (bulk shots) and every fast shot
+            x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, 1, 1, 1)
+            for ax in range(x0, x1):
+                for ay in range(y0, y1):
+                    for az in range(z0, z1):
+                        cell = (ax * dims[1] + ay) * dims[2] + az
+                        for k in range(start[cell], start[cell + 1]):
+                            j = order[k]
+                            if j != i and not tag[j, FAST]:
+                                near[count] = j
+                                count += 1
+            for q in range(n_fast):
+                if fast[q] != i:
+                    near[count] = fast[q]
+                    count += 1
             moved = True
             while moved and due < h:  # until no neighbour covers the spot at the due time
                 moved = False
-                for ax in range(x0, x1):
-                    for ay in range(y0, y1):
-                        for az in range(z0, z1):
-                            cell = (ax * dims[1] + ay) * dims[2] + az
-                            for k in range(start[cell], start[cell + 1]):
-                                j = order[k]
-                                if j == i or (tag[j, HELD] and tag[j, SHOT] > tag[i, SHOT]):
-                                    continue  # later shots wait for earlier ones
-                                tj0 = kin[j, LOCAL_TIME]
-                                if tj0 > due and tag[j, SHOT] < tag[i, SHOT]:
-                                    due = tj0  # an earlier shot waited: keep order
-                                    moved = True
-                                    continue
-                                tj = due - tj0
-                                dx = kin[j, X] + kin[j, VX] * tj - kin[i, X]
-                                dy = kin[j, Y] + kin[j, VY] * tj - kin[i, Y]
-                                dz = kin[j, Z] + kin[j, VZ] * tj - kin[i, Z]
-                                gap = dx * dx + dy * dy + dz * dz - contact * contact
-                                if gap >= -1e-9 * contact * contact or tj0 > due:
-                                    continue  # clear (to round-off), or not there yet
-                                a = kin[j, VX] ** 2 + kin[j, VY] ** 2 + kin[j, VZ] ** 2
-                                b = dx * kin[j, VX] + dy * kin[j, VY] + dz * kin[j, VZ]
-                                if a == 0.0:
-                                    due = h  # a shot at rest on the exit: wait a step
-                                else:  # the later root: when j leaves the spot
-                                    due += (-b + math.sqrt(b * b - a * gap)) / a
-                                moved = True
+                for k in range(count):
+                    j = near[k]
+                    if tag[j, HELD] and tag[j, SHOT] > tag[i, SHOT]:
+                        continue  # later shots wait for earlier ones
+                    tj0 = kin[j, LOCAL_TIME]
+                    if tj0 > due and tag[j, SHOT] < tag[i, SHOT]:
+                        due = tj0  # an earlier shot waited: keep order
+                        moved = True
+                        continue
+                    tj = due - tj0
+                    dx = kin[j, X] + kin[j, VX] * tj - kin[i, X]
+                    dy = kin[j, Y] + kin[j, VY] * tj - kin[i, Y]
+                    dz = kin[j, Z] + kin[j, VZ] * tj - kin[i, Z]
+                    gap = dx * dx + dy * dy + dz * dz - contact * contact
+                    if gap >= -1e-9 * contact * contact or tj0 > due:
+                        continue  # clear (to round-off), or not there yet
+                    a = kin[j, VX] ** 2 + kin[j, VY] ** 2 + kin[j, VZ] ** 2
+                    b = dx * kin[j, VX] + dy * kin[j, VY] + dz * kin[j, VZ]
+                    if a == 0.0:
+                        due = h  # a shot at rest on the exit: wait a step
+                    else:  # the later root: when j leaves the spot
+                        due += (-b + math.sqrt(b * b - a * gap)) / a
+                    moved = True
         if due >= h:
             kin[i, LOCAL_TIME] = h  # no events this step; try again at the next one
             counters[M.WAITED] += 1.0
@@ -416,6 +469,33 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, counters, tr
 
 
 @nb.njit(cache=True)
+def _velocity_bounds(kin, n):
+    """((c_x, c_y, c_z), (b_x, b_y, b_z)): the mid-range of the n shots' velocities (shots
+    falling and others rebounding: the mid-range narrows the bounds along z) and the bulk's
+    bound on |v - c| per axis: the half-range, but at most OUTLIER_SIGMAS rms about c, with
+    the margin."""
+    lo_x, lo_y, lo_z = np.inf, np.inf, np.inf
+    hi_x, hi_y, hi_z = -np.inf, -np.inf, -np.inf
+    for i in range(n):
+        lo_x = min(lo_x, kin[i, VX])
+        lo_y = min(lo_y, kin[i, VY])
+        lo_z = min(lo_z, kin[i, VZ])
+        hi_x = max(hi_x, kin[i, VX])
+        hi_y = max(hi_y, kin[i, VY])
+        hi_z = max(hi_z, kin[i, VZ])
+    cx, cy, cz = 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y), 0.5 * (lo_z + hi_z)
+    qx, qy, qz = 0.0, 0.0, 0.0
+    for i in range(n):
+        qx += (kin[i, VX] - cx) ** 2
+        qy += (kin[i, VY] - cy) ** 2
+        qz += (kin[i, VZ] - cz) ** 2
+    bx = SPEED_MARGIN * min(0.5 * (hi_x - lo_x), OUTLIER_SIGMAS * math.sqrt(qx / n)) + 1e-9
+    by = SPEED_MARGIN * min(0.5 * (hi_y - lo_y), OUTLIER_SIGMAS * math.sqrt(qy / n)) + 1e-9
+    bz = SPEED_MARGIN * min(0.5 * (hi_z - lo_z), OUTLIER_SIGMAS * math.sqrt(qz / n)) + 1e-9
+    return (cx, cy, cz), (bx, by, bz)
+
+
+@nb.njit(cache=True)
 def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
           impact_log, collision_log, trajectory_log, trajectory_shots):
     """Move the n shots in flight on straight paths over the step that starts at t_step,
@@ -425,38 +505,46 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     released = False
     no_cells = np.empty(0, np.int64)
     cells = (no_cells, no_cells, no_cells, np.ones(3, np.int64))
+    fast = np.empty(n, np.int64)
     while True:
         size[0] = 0
-        # per-axis bounds on the velocities about their mid-range c: a pair can only meet
-        # within the drift if, on every axis, its centres start closer than
-        # 2r + 2 bound_k (h - start), since |v_i - v_j| <= |v_i - c| + |v_j - c|; the jet moves
-        # mostly along z, so cells flat across it hold far fewer candidates than cubes would,
-        # and the mid-range (shots falling, others rebounding) narrows them along z
-        lo_x, lo_y, lo_z = np.inf, np.inf, np.inf
-        hi_x, hi_y, hi_z = -np.inf, -np.inf, -np.inf
-        for i in range(n):
-            lo_x = min(lo_x, kin[i, VX])
-            lo_y = min(lo_y, kin[i, VY])
-            lo_z = min(lo_z, kin[i, VZ])
-            hi_x = max(hi_x, kin[i, VX])
-            hi_y = max(hi_y, kin[i, VY])
-            hi_z = max(hi_z, kin[i, VZ])
-        cx, cy, cz = 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y), 0.5 * (lo_z + hi_z)
-        bx, by, bz = 0.5 * (hi_x - lo_x), 0.5 * (hi_y - lo_y), 0.5 * (hi_z - lo_z)
-        floor = AXIS_FLOOR * math.sqrt(bx * bx + by * by + bz * bz)  # keeps restarts rare
-        bx = SPEED_MARGIN * max(bx, floor) + 1e-9
-        by = SPEED_MARGIN * max(by, floor) + 1e-9
-        bz = SPEED_MARGIN * max(bz, floor) + 1e-9
+        # A pair can only meet within the rest of the drift if, on every axis k, its centres
+        # start closer than 2r + (B_ik + B_jk) span, B bounding each shot's |v_k - c_k| over
+        # the drift (c: the velocities' mid-range; |v_i - v_j| <= |v_i - c| + |v_j - c|). The
+        # bulk bound b_k (the half-range, but at most OUTLIER_SIGMAS rms) sets the cells'
+        # sides 2r + 2 b_k span, so one cell around holds every bulk partner; the few shots
+        # beyond it (scattered by collisions) are fast, with bounds of their own, and search
+        # further: a handful of outliers no longer inflates every shot's cells.
+        span = h - start_time
+        cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
+        n_fast = 0
         if contacts is not None:
-            span = 2.0 * (h - start_time)
-            cells = build_cells(kin, n, 2.0 * p.radius + bx * span, 2.0 * p.radius + by * span,
-                                2.0 * p.radius + bz * span, contacts.max_cells_per_shot * n + 64)
+            (cx, cy, cz), (bx, by, bz) = _velocity_bounds(kin, n)
+        for i in range(n if contacts is not None else 0):
+            kin[i, BX] = max(SPEED_MARGIN * abs(kin[i, VX] - cx), bx)
+            kin[i, BY] = max(SPEED_MARGIN * abs(kin[i, VY] - cy), by)
+            kin[i, BZ] = max(SPEED_MARGIN * abs(kin[i, VZ] - cz), bz)
+            tag[i, FAST] = kin[i, BX] > bx or kin[i, BY] > by or kin[i, BZ] > bz
+            if tag[i, FAST]:
+                fast[n_fast] = i
+                n_fast += 1
+                fast_x = max(fast_x, kin[i, BX])
+                fast_y = max(fast_y, kin[i, BY])
+                fast_z = max(fast_z, kin[i, BZ])
+        side_x = 2.0 * p.radius + 2.0 * bx * span
+        side_y = 2.0 * p.radius + 2.0 * by * span
+        side_z = 2.0 * p.radius + 2.0 * bz * span
+        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z)
+        if contacts is not None:
+            cells = build_cells(kin, n, side_x, side_y, side_z,
+                                contacts.max_cells_per_shot * n + 64)
         if start_time == 0.0 and not released:
-            release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, counters,
-                    trajectory_log, trajectory_shots)
+            release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast,
+                    counters, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
-        schedule(kin, tag, 0, n, h, p, contacts, cells, queue, True)
+        schedule(kin, tag, 0, n, h, p, contacts, cells, queue, True, fast, n_fast, grid)
         if size[1]:  # the queue overflowed: grow it and schedule again
             times, ints = grow(times, ints)
             size[1] = 0
@@ -476,31 +564,38 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 to_instant(kin, i, t, h, p, flow, drag, counters)
                 plate_impact(kin, tag, i, t_step + t, p, counters, hist, ranges, impact_log)
                 from_instant(kin, tag, i, t, h, p, flow, drag, counters)
-                schedule(kin, tag, i, i + 1, h, p, contacts, cells, queue, False)
-                if contacts is not None and abs(kin[i, VZ] - cz) > bz:
-                    restart = t  # its rebound leaves the cells' bounds: re-grid from here
-            if contacts is not None:  # (a None test, so numba prunes it without contacts)
-                if j >= 0:
-                    advance(kin, j, t)
-                    shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts,
-                                   counters, hist, ranges, collision_log)
-                    for k in (i, j):
-                        schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, False)
-                        if (abs(kin[k, VX] - cx) > bx or abs(kin[k, VY] - cy) > by
-                                or abs(kin[k, VZ] - cz) > bz):
-                            restart = t  # beyond the cells' bounds: re-grid from here
+            elif contacts is not None:  # (a None test, so numba prunes it without contacts)
+                advance(kin, j, t)
+                shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counters,
+                               hist, ranges, collision_log)
+            for k in (i, j):
+                if k < 0:
+                    continue
+                if contacts is not None:  # its new velocity may widen its bound
+                    kin[k, BX] = max(kin[k, BX], SPEED_MARGIN * abs(kin[k, VX] - cx))
+                    kin[k, BY] = max(kin[k, BY], SPEED_MARGIN * abs(kin[k, VY] - cy))
+                    kin[k, BZ] = max(kin[k, BZ], SPEED_MARGIN * abs(kin[k, VZ] - cz))
+                    if kin[k, BX] > bx or kin[k, BY] > by or kin[k, BZ] > bz:
+                        if not tag[k, FAST]:
+                            tag[k, FAST] = 1
+                            fast[n_fast] = k
+                            n_fast += 1
+                        fast_x = max(fast_x, kin[k, BX])
+                        fast_y = max(fast_y, kin[k, BY])
+                        fast_z = max(fast_z, kin[k, BZ])
+                        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z)
+                schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, False, fast, n_fast,
+                         grid)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
                 restart = t
-            if restart >= 0.0:
                 break
         if restart < 0.0:
             break
         for k in range(n):
             advance(kin, k, restart)
         start_time = restart
-        if size[1]:
-            times, ints = grow(times, ints)
-            size[1] = 0
+        times, ints = grow(times, ints)
+        size[1] = 0
     for i in range(n):
         advance(kin, i, h)
         kin[i, LOCAL_TIME] = 0.0
