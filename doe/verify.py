@@ -300,6 +300,48 @@ def step_convergence(scene: Mapping | None = None, repeats: int = 5, steps=STEPS
     return pd.DataFrame(rows)
 
 
+# Table 2's corners where the step's error is largest and smallest: fast small shots through a
+# narrow short jet, fast large shots, and slow small shots through a wide long one (Table 2's
+# fixed emission rate, as studies/table2.yaml)
+STEP_CORNERS = {
+    "fast small (d 0.5, D 6.4, H 60, v 47.78, C_R 0.9)": {
+        "shot": {"diameter_mm": 0.5}, "plate": {"restitution": 0.9},
+        "nozzle": {"diameter_mm": 6.4, "standoff_mm": 60.0, "exit_velocity_m_s": 47.78}},
+    "fast large (d 3.35, D 6.4, H 60, v 47.78, C_R 0.9)": {
+        "shot": {"diameter_mm": 3.35}, "plate": {"restitution": 0.9},
+        "nozzle": {"diameter_mm": 6.4, "standoff_mm": 60.0, "exit_velocity_m_s": 47.78}},
+    "slow small (d 0.5, D 15.9, H 180, v 7.78, C_R 0.1)": {
+        "shot": {"diameter_mm": 0.5}, "plate": {"restitution": 0.1},
+        "nozzle": {"diameter_mm": 15.9, "standoff_mm": 180.0, "exit_velocity_m_s": 7.78}},
+}
+TABLE2_RATE = {"nozzle": {"rate_shots_s": 1951.5}}
+
+
+def corner_step_errors(corners: Mapping[str, Mapping] = STEP_CORNERS,
+                       steps=(100.0, 200.0, 400.0, 800.0), replicates: int = 12) -> pd.DataFrame:
+    """Per corner and step: each headline metric's relative error against a 2.5 us run
+    (collisions off, as ``step_convergence``), the relative replicate spread of a 250-shot run
+    (``replicates`` seeds at the default step) and their ratio: the step's bias in units of the
+    noise a study averages away."""
+    rows = []
+    for name, extra in corners.items():
+        scene = _merge(TABLE2_RATE, extra)
+        table = step_convergence(scene, repeats=1, steps=steps, integrators=("kdk",))
+        spread = {}
+        values = [simulate(_merge(scene, {"seed": 100 + k})).metrics for k in range(replicates)]
+        for q in HEADLINE:
+            got = [v[q] for v in values]
+            spread[q] = statistics.stdev(got) / abs(statistics.mean(got))
+        for record in table.to_dict("records"):
+            row = {"corner": name, "step_us": record["step_us"]}
+            for q in HEADLINE:
+                row[f"{q}_relative"] = record[f"{q}_relative"]
+                row[f"{q}_spread"] = spread[q]
+                row[f"{q}_bias_per_spread"] = record[f"{q}_relative"] / spread[q]
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
 # --------------------------------------------------------------------------------------------
 # convergence: the flow
 # --------------------------------------------------------------------------------------------
@@ -588,6 +630,20 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
            "its replicate spread (statistics below).", "",
            _markdown(table, ".3g"), "",
            _markdown(scene_orders, ".2f"), ""]
+
+    # time integration at Table 2's corners
+    corners = (dict(list(STEP_CORNERS.items())[:1]) if quick else STEP_CORNERS)
+    corner_table = corner_step_errors(corners, steps=(200.0, 400.0) if quick else
+                                      (100.0, 200.0, 400.0, 800.0),
+                                      replicates=4 if quick else 12)
+    corner_table.to_csv(out_dir / "step_corners.csv", index=False)
+    md += ["## Time integration at Table 2's corners", "",
+           "Relative error of each headline metric against a 2.5 us kdk run (collisions off), "
+           "the relative replicate spread of a 250-shot run at the default step (seeds "
+           "100-111), and their ratio (`bias_per_spread`): the step's bias in units of one "
+           "run's noise. A study of R replicates per point averages that noise down by "
+           "sqrt(R); a bias below a tenth of the resulting standard error is invisible in it.",
+           "", _markdown(corner_table, ".3g"), ""]
 
     # the flow
     sizes = TABLE_SIZES[1:5] if quick else TABLE_SIZES

@@ -164,3 +164,12 @@ def test_verify_stability_command(tmp_path, monkeypatch, capsys):
     table = pd.read_csv(tmp_path / "stability.csv")
     assert table.passed.all() and len(table) == 2
     assert "Invariants" in (tmp_path / "stability.md").read_text()
+
+
+def test_step_bias_at_the_worst_table2_corner_is_far_below_a_runs_noise():
+    corners = dict(list(verify.STEP_CORNERS.items())[:1])  # fast small shots: the worst corner
+    table = verify.corner_step_errors(corners, steps=(200.0, 400.0), replicates=4)
+    at = table.set_index("step_us")
+    for q in verify.HEADLINE[:2]:  # the step converges, and its bias is a few % of the noise
+        assert at.loc[400.0, f"{q}_relative"] > at.loc[200.0, f"{q}_relative"] > 0
+        assert at.loc[200.0, f"{q}_bias_per_spread"] < 0.1
