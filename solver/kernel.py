@@ -41,6 +41,11 @@ DONE, TIME_LIMIT, NEED_ROOM, NEED_SHOTS = 0, 1, 2, 3
 
 SPEED_MARGIN = 1.25  # the margin of the velocity bounds (a kick within a drift)
 OUTLIER_SIGMAS = 3.0  # shots beyond this many rms from the mean velocity (on an axis) are fast
+# every this many steps the shots in flight are re-sorted in memory by where they are (boxes of
+# REORDER_BOX_RADII shot radii), so that neighbours in space are near in memory: with 1e5 shots
+# in flight (11 MB of state) the contact search otherwise waits on memory at every candidate
+REORDER_EVERY = 16
+REORDER_BOX_RADII = 16.0
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 
 Params = namedtuple("Params", [
@@ -255,11 +260,12 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
 
     Bulk shots look one cell around; a fast shot looks as far as its bound and the fastest
     shot's need, so it finds every partner it can meet, and its pairs are its own to queue. A
-    bulk shot rescheduled after a contact checks the fast ones directly (they are few).
+    bulk shot rescheduled after a contact checks the fast ones too: from the list while it is
+    shorter than the cells a fast partner could come from, among those cells' shots beyond.
     """
     cell_of, order, start, dims = cells
     times, ints, size = queue
-    span, side_x, side_y, side_z, fast_x, fast_y, fast_z = grid
+    span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bulk_x, bulk_y, bulk_z = grid
     contact = 2.0 * p.radius
     for i in range(first, last):
         ti0 = kin[i, LOCAL_TIME]
@@ -295,17 +301,37 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
                                        contact)
                         if hit < h:
                             push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
-        if i_fast or later_only:
+        if i_fast or later_only or n_fast == 0:
             continue
-        for q in range(n_fast):
-            j = fast[q]
-            if j == i or kin[j, LOCAL_TIME] >= h:
-                continue
-            hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY], kin[i, VZ],
-                           ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX], kin[j, VY],
-                           kin[j, VZ], kin[j, LOCAL_TIME], contact)
-            if hit < h:
-                push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
+        mx = reach_cells(bulk_x, fast_x, span, side_x, p.radius)
+        my = reach_cells(bulk_y, fast_y, span, side_y, p.radius)
+        mz = reach_cells(bulk_z, fast_z, span, side_z, p.radius)
+        x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
+        if n_fast <= (x1 - x0) * (y1 - y0) * (z1 - z0):  # the list is the shorter way
+            for q in range(n_fast):
+                j = fast[q]
+                if j == i or kin[j, LOCAL_TIME] >= h:
+                    continue
+                hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                               kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
+                               kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact)
+                if hit < h:
+                    push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
+            continue
+        for ax in range(x0, x1):
+            for ay in range(y0, y1):
+                for az in range(z0, z1):
+                    cell = (ax * dims[1] + ay) * dims[2] + az
+                    for k in range(start[cell], start[cell + 1]):
+                        j = order[k]
+                        if not tag[j, FAST] or j == i or kin[j, LOCAL_TIME] >= h:
+                            continue
+                        hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                                       kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z],
+                                       kin[j, VX], kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME],
+                                       contact)
+                        if hit < h:
+                            push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
 
 
 @nb.njit(cache=True, inline="always")
@@ -535,7 +561,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         side_x = 2.0 * p.radius + 2.0 * bx * span
         side_y = 2.0 * p.radius + 2.0 * by * span
         side_z = 2.0 * p.radius + 2.0 * bz * span
-        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z)
+        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
         if contacts is not None:
             cells = build_cells(kin, n, side_x, side_y, side_z,
                                 contacts.max_cells_per_shot * n + 64)
@@ -583,7 +609,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                         fast_x = max(fast_x, kin[k, BX])
                         fast_y = max(fast_y, kin[k, BY])
                         fast_z = max(fast_z, kin[k, BZ])
-                        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z)
+                        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by,
+                                bz)
                 schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, False, fast, n_fast,
                          grid)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
@@ -600,6 +627,35 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         advance(kin, i, h)
         kin[i, LOCAL_TIME] = 0.0
     return times, ints, size
+
+
+@nb.njit(cache=True)
+def reorder(kin, tag, n, box):
+    """Permute the rows of the n shots in flight into the order of the boxes of side `box`
+    they lie in (x-major, z fastest). Between steps no event refers to a row, so any order is
+    valid; only where the rows sit in memory changes."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for k in range(3):
+        lo[k] = kin[0, X + k]
+        hi[k] = kin[0, X + k]
+        for i in range(1, n):
+            lo[k] = min(lo[k], kin[i, X + k])
+            hi[k] = max(hi[k], kin[i, X + k])
+    ny = int((hi[1] - lo[1]) / box) + 1
+    nz = int((hi[2] - lo[2]) / box) + 1
+    key = np.empty(n, np.int64)
+    for i in range(n):
+        key[i] = ((int((kin[i, X] - lo[0]) / box) * ny + int((kin[i, Y] - lo[1]) / box)) * nz
+                  + int((kin[i, Z] - lo[2]) / box))
+    order = np.argsort(key, kind="mergesort")  # stable: the same order on every machine
+    kin_old = kin[:n].copy()
+    tag_old = tag[:n].copy()
+    for r in range(n):
+        for c in range(KIN_COLUMNS):
+            kin[r, c] = kin_old[order[r], c]
+        for c in range(TAG_COLUMNS):
+            tag[r, c] = tag_old[order[r], c]
 
 
 @nb.njit(cache=True)
@@ -649,6 +705,8 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             if nxt < n_inj:
                 continue
             break
+        if contacts is not None and n > 1 and int(clock[STEP]) % REORDER_EVERY == 0:
+            reorder(kin, tag, n, REORDER_BOX_RADII * p.radius)
         queue = drift(kin, tag, n, h, t, p, flow, drag, contacts, queue, counters, hist, ranges,
                       impact_log, collision_log, trajectory_log, trajectory_shots)
         t += h
