@@ -36,6 +36,7 @@ from solver.result import UNDEFINED_WHEN_EMPTY
 
 EXECUTORS = ("process", "dask", "dask-local")
 PROGRESS = ("bar", "lines", "off")
+MAX_BATCH = 16  # runs per process-pool task
 BASE_OUTPUTS = {"outputs.trajectories": 100, "outputs.events": True}  # what the figures need
 
 
@@ -158,14 +159,27 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _execute_batch(model: Callable, scenes: list[Mapping]) -> list[dict]:
+    return [execute_run(model, scene) for scene in scenes]
+
+
+def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
+    """Runs in batches of up to MAX_BATCH, at least 8 batches per worker: a task's round trip
+    (pickling, the pool's bookkeeping) costs about as much as a small scene, so one task per
+    run kept 2 workers near 1.65x; a batch pays it once."""
+    size = max(1, min(MAX_BATCH, len(runs) // (8 * workers)))
+    return [runs[k:k + size] for k in range(0, len(runs), size)]
+
+
 def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None
                   ) -> Iterator:
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
     finished = False
     try:
-        futures = {pool.submit(execute_run, model, run.scene): run for run in runs}
+        futures = {pool.submit(_execute_batch, model, [run.scene for run in batch]): batch
+                   for batch in _batches(runs, workers)}
         for future in as_completed(futures):
-            yield futures[future], future.result()
+            yield from zip(futures[future], future.result(), strict=True)
         finished = True
     finally:
         if not finished:

@@ -224,11 +224,15 @@ def advance(kin, i, t):
 
 
 @nb.njit(cache=True, inline="always")
+def cell_coords(c, dims):
+    """(cx, cy, cz) of cell c in the grid."""
+    return c // (dims[2] * dims[1]), (c // dims[2]) % dims[1], c % dims[2]
+
+
+@nb.njit(cache=True, inline="always")
 def neighbour_cells(c, dims, mx, my, mz):
     """Index ranges (x0, x1, y0, y1, z0, z1) of the cells within (mx, my, mz) cells of cell c."""
-    cz = c % dims[2]
-    cy = (c // dims[2]) % dims[1]
-    cx = c // (dims[2] * dims[1])
+    cx, cy, cz = cell_coords(c, dims)
     return (max(cx - mx, 0), min(cx + mx + 1, dims[0]), max(cy - my, 0),
             min(cy + my + 1, dims[1]), max(cz - mz, 0), min(cz + mz + 1, dims[2]))
 
@@ -260,8 +264,8 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
 
     Bulk shots look one cell around; a fast shot looks as far as its bound and the fastest
     shot's need, so it finds every partner it can meet, and its pairs are its own to queue. A
-    bulk shot rescheduled after a contact checks the fast ones too: from the list while it is
-    shorter than the cells a fast partner could come from, among those cells' shots beyond.
+    bulk shot rescheduled after a contact checks the fast ones too: from their list, or, once
+    the list is longer than the cells a fast partner could come from, in those cells.
     """
     cell_of, order, start, dims = cells
     times, ints, size = queue
@@ -277,55 +281,44 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
         if contacts is None:
             continue
         i_fast = tag[i, FAST]
-        mx, my, mz = 1, 1, 1
+        mx, my, mz = 1, 1, 1  # how many cells around the search looks, per axis
+        fast_in_cells = False  # (a bulk shot's fast partners come from the cells)
         if i_fast:
             mx = reach_cells(kin[i, BX], fast_x, span, side_x, p.radius)
             my = reach_cells(kin[i, BY], fast_y, span, side_y, p.radius)
             mz = reach_cells(kin[i, BZ], fast_z, span, side_z, p.radius)
+        elif not later_only and n_fast > 0:
+            fx = reach_cells(bulk_x, fast_x, span, side_x, p.radius)
+            fy = reach_cells(bulk_y, fast_y, span, side_y, p.radius)
+            fz = reach_cells(bulk_z, fast_z, span, side_z, p.radius)
+            fast_in_cells = n_fast > (2 * fx + 1) * (2 * fy + 1) * (2 * fz + 1)
+            if fast_in_cells:
+                mx, my, mz = fx, fy, fz
+            else:
+                for q in range(n_fast):
+                    j = fast[q]
+                    if j == i or kin[j, LOCAL_TIME] >= h:
+                        continue
+                    hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                                   kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
+                                   kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact)
+                    if hit < h:
+                        push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
+        cx, cy, cz = cell_coords(cell_of[i], dims)
         x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
         for ax in range(x0, x1):
             for ay in range(y0, y1):
                 for az in range(z0, z1):
                     cell = (ax * dims[1] + ay) * dims[2] + az
+                    close = abs(ax - cx) <= 1 and abs(ay - cy) <= 1 and abs(az - cz) <= 1
                     for k in range(start[cell], start[cell + 1]):
                         j = order[k]
                         if j == i or kin[j, LOCAL_TIME] >= h:
                             continue
-                        if tag[j, FAST] and not i_fast:
-                            continue  # a fast shot queues its own pairs
+                        if not i_fast and not (fast_in_cells if tag[j, FAST] else close):
+                            continue  # a fast shot queues its own pairs with bulk shots
                         if later_only and j < i and tag[j, FAST] == i_fast:
                             continue  # queued from j's side
-                        hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
-                                       kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z],
-                                       kin[j, VX], kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME],
-                                       contact)
-                        if hit < h:
-                            push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
-        if i_fast or later_only or n_fast == 0:
-            continue
-        mx = reach_cells(bulk_x, fast_x, span, side_x, p.radius)
-        my = reach_cells(bulk_y, fast_y, span, side_y, p.radius)
-        mz = reach_cells(bulk_z, fast_z, span, side_z, p.radius)
-        x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
-        if n_fast <= (x1 - x0) * (y1 - y0) * (z1 - z0):  # the list is the shorter way
-            for q in range(n_fast):
-                j = fast[q]
-                if j == i or kin[j, LOCAL_TIME] >= h:
-                    continue
-                hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
-                               kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
-                               kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact)
-                if hit < h:
-                    push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
-            continue
-        for ax in range(x0, x1):
-            for ay in range(y0, y1):
-                for az in range(z0, z1):
-                    cell = (ax * dims[1] + ay) * dims[2] + az
-                    for k in range(start[cell], start[cell + 1]):
-                        j = order[k]
-                        if not tag[j, FAST] or j == i or kin[j, LOCAL_TIME] >= h:
-                            continue
                         hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
                                        kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z],
                                        kin[j, VX], kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME],
@@ -401,8 +394,8 @@ def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counte
 
 
 @nb.njit(cache=True)
-def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast, counters,
-            trajectory_log, trajectory_shots):
+def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast, grid,
+            centre, counters, trajectory_log, trajectory_shots):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -418,8 +411,20 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
     if count == 0:  # most steps: nothing to allocate
         return
     cell_of, order, start, dims = cells
+    span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bulk_x, bulk_y, bulk_z = grid
+    c_x, c_y, c_z = centre
     contact = 2.0 * p.radius
     near = np.empty(n + n_fast, np.int64)  # the shots that may cover a waiting shot's spot
+    # a waiting shot stands still, so a shot reaches its spot at up to |c| + its bound: the
+    # cells a bulk shot may come from, and a fast one
+    bx = reach_cells(abs(c_x), bulk_x, span, side_x, p.radius)
+    by = reach_cells(abs(c_y), bulk_y, span, side_y, p.radius)
+    bz = reach_cells(abs(c_z), bulk_z, span, side_z, p.radius)
+    fx = reach_cells(abs(c_x), fast_x, span, side_x, p.radius)
+    fy = reach_cells(abs(c_y), fast_y, span, side_y, p.radius)
+    fz = reach_cells(abs(c_z), fast_z, span, side_z, p.radius)
+    fast_in_cells = n_fast > (2 * fx + 1) * (2 * fy + 1) * (2 * fz + 1)
+    mx, my, mz = (max(bx, fx), max(by, fy), max(bz, fz)) if fast_in_cells else (bx, by, bz)
     waiting = np.empty(count, np.int64)
     emitted = np.empty(count, np.int64)
     count = 0
@@ -437,18 +442,20 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
             continue
         due = kin[i, LOCAL_TIME]
         if contacts is not None:
-            count = 0  # its cell's neighbours (bulk shots) and every fast shot
-            x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, 1, 1, 1)
+            count = 0  # bulk shots within reach, and fast ones (listed or in the cells)
+            cx, cy, cz = cell_coords(cell_of[i], dims)
+            x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
             for ax in range(x0, x1):
                 for ay in range(y0, y1):
                     for az in range(z0, z1):
                         cell = (ax * dims[1] + ay) * dims[2] + az
+                        close = abs(ax - cx) <= bx and abs(ay - cy) <= by and abs(az - cz) <= bz
                         for k in range(start[cell], start[cell + 1]):
                             j = order[k]
-                            if j != i and not tag[j, FAST]:
+                            if j != i and (fast_in_cells if tag[j, FAST] else close):
                                 near[count] = j
                                 count += 1
-            for q in range(n_fast):
+            for q in range(0 if fast_in_cells else n_fast):
                 if fast[q] != i:
                     near[count] = fast[q]
                     count += 1
@@ -566,8 +573,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             cells = build_cells(kin, n, side_x, side_y, side_z,
                                 contacts.max_cells_per_shot * n + 64)
         if start_time == 0.0 and not released:
-            release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast,
-                    counters, trajectory_log, trajectory_shots)
+            release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast, grid,
+                    (cx, cy, cz), counters, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
         schedule(kin, tag, 0, n, h, p, contacts, cells, queue, True, fast, n_fast, grid)
