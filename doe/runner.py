@@ -278,10 +278,23 @@ class Progress:
             self._bar.close()
 
 
-def _default_model() -> Callable:
-    from solver import simulate
+@dataclass(frozen=True)
+class SolverModel:
+    """``solver.simulate``, identified by the hash of the solver's sources: a study resumed
+    after the solver changed recomputes its runs instead of mixing two solvers' results."""
 
-    return simulate
+    identity: str
+
+    def __call__(self, scene: Mapping) -> Any:
+        from solver import simulate
+
+        return simulate(scene)
+
+
+def _default_model() -> Callable:
+    import solver
+
+    return SolverModel(f"solver.simulate@{solver.SOURCE_HASH}")
 
 
 def run_study(

@@ -228,3 +228,15 @@ def test_real_solver_tiny_study(tmp_path, tiny_study):
     assert list((tmp_path / "tiny" / "base").glob("*.png"))  # the base scene's figures
     again = run_study(tiny_study, workers=1, out_dir=tmp_path / "again", progress="off")
     xr.testing.assert_identical(comparable(ds), comparable(again))
+
+
+def test_stored_runs_are_reused_only_by_the_same_solver(tmp_path, tiny_study, monkeypatch):
+    import solver
+
+    run_study(tiny_study, workers=1, out_dir=tmp_path, progress="off")
+    records = sorted((tmp_path / "tiny" / "runs").glob("*.json"))
+    assert records and all(solver.SOURCE_HASH in r.read_text() for r in records)
+    monkeypatch.setattr(solver, "SOURCE_HASH", "another-solver")  # the sources changed
+    run_study(tiny_study, workers=1, out_dir=tmp_path, progress="off")
+    again = sorted((tmp_path / "tiny" / "runs").glob("*.json"))
+    assert len(again) == 2 * len(records)  # recomputed under new keys, the old ones kept
