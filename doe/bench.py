@@ -10,8 +10,8 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
 * ``scene``: shots/s per core and particle-steps/s, reference scene 2D and 3D, default accuracy.
 * ``switches``: the reference scene with each physics piece or output switched off, the cost of
   one shot in flight per step, and the breakdown of where a shot-step's time goes.
-* ``scaling``: kernel cost per step against the mean shots in flight (1e2 to 1e5, dense jets
-  made by raising the emission rate), with and without shot-shot collisions; log-log slope.
+* ``scaling``: kernel cost per step against the shots in flight (clouds of 1e2 to 1e5 shots at
+  the reference jet's density), with and without shot-shot collisions; log-log slope.
 * ``study``: a 40-run study of the reference scene on 1 and 2 workers.
 * ``warmup``: JIT warm-up of a fresh process, cold (empty numba cache) and cached.
 * ``baseline``: each shot integrated by scipy's ``solve_ivp`` with the series flow, collisions
@@ -535,7 +535,7 @@ def _scaling_plot(rows: list[dict], fits: dict, path: Path) -> Path:
         ax.loglog([x0, x1], [y0, y0 * x1 / x0], "k:", label="slope 1 (linear)")
     ax.set_xlabel("mean shots in flight")
     ax.set_ylabel("kernel time per step [us] (median)")
-    ax.set_title("Cost per step against shots in flight (dense jets)")
+    ax.set_title("Cost per step against shots in flight (clouds at the jet's density)")
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
