@@ -276,8 +276,9 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
                       f"{s['in_flight']:.0f}", f"{s['spread']:.0%}"])
     best2d = got["reference 2D (Table 1)"]["shots_per_s"]
     body = "\n".join([
-        f"Default accuracy (kdk, step 200 us: first-impact velocity 1e-5 relative, "
-        f"`peen-doe verify convergence`); medians of {repeats} interleaved runs after a "
+        f"Default accuracy (kdk, step 200 us: first-impact velocity 2e-5 relative at the "
+        f"reference scene, `peen-doe verify convergence`); medians of {repeats} interleaved "
+        f"runs after a "
         f"warm-up run; one process, one thread (per core).",
         "",
         _table(["scene", "shots", "time per scene", "of it kernel", "outside the kernel",
