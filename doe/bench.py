@@ -144,10 +144,11 @@ def _child(task: str, payload_json: str) -> None:
     """Entry point of the measurement subprocesses (one JSON line per measurement)."""
     payload = json.loads(payload_json)
     if task == "scaling":  # the scene is built here: a large cloud's states pass no argv limit
-        cloud = payload["cloud"]
-        simulate(_with(scaling_scene(*cloud[:3], sim_time=cloud[3], seed=2),
-                       solver={"max_time_s": 0.0004}))  # compile / load this specialisation
-        scene = scaling_scene(*cloud[:3], sim_time=cloud[3])
+        dimension, target, collisions, sim_time = payload["cloud"]
+        # compile / load this specialisation on a small cloud: the same types, any size
+        simulate(_with(scaling_scene(dimension, 10, collisions, sim_time, seed=2),
+                       solver={"max_time_s": 0.0004}))
+        scene = scaling_scene(dimension, target, collisions, sim_time)
         kernels, totals, result = [], [], None
         start_all = time.perf_counter()
         for _ in range(payload["repeats"]):

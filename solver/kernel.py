@@ -554,17 +554,17 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         n_fast = 0
         if contacts is not None:
             (cx, cy, cz), (bx, by, bz) = _velocity_bounds(kin, n)
-        for i in range(n if contacts is not None else 0):
-            kin[i, BX] = max(SPEED_MARGIN * abs(kin[i, VX] - cx), bx)
-            kin[i, BY] = max(SPEED_MARGIN * abs(kin[i, VY] - cy), by)
-            kin[i, BZ] = max(SPEED_MARGIN * abs(kin[i, VZ] - cz), bz)
-            tag[i, FAST] = kin[i, BX] > bx or kin[i, BY] > by or kin[i, BZ] > bz
-            if tag[i, FAST]:
-                fast[n_fast] = i
-                n_fast += 1
-                fast_x = max(fast_x, kin[i, BX])
-                fast_y = max(fast_y, kin[i, BY])
-                fast_z = max(fast_z, kin[i, BZ])
+            for i in range(n):
+                kin[i, BX] = max(SPEED_MARGIN * abs(kin[i, VX] - cx), bx)
+                kin[i, BY] = max(SPEED_MARGIN * abs(kin[i, VY] - cy), by)
+                kin[i, BZ] = max(SPEED_MARGIN * abs(kin[i, VZ] - cz), bz)
+                tag[i, FAST] = kin[i, BX] > bx or kin[i, BY] > by or kin[i, BZ] > bz
+                if tag[i, FAST]:
+                    fast[n_fast] = i
+                    n_fast += 1
+                    fast_x = max(fast_x, kin[i, BX])
+                    fast_y = max(fast_y, kin[i, BY])
+                    fast_z = max(fast_z, kin[i, BZ])
         side_x = 2.0 * p.radius + 2.0 * bx * span
         side_y = 2.0 * p.radius + 2.0 * by * span
         side_z = 2.0 * p.radius + 2.0 * bz * span
