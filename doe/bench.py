@@ -42,6 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from solver import simulate
+from solver.scene import load_scene
+from solver.step import DEFAULT_TOLERANCE
 
 REFERENCE = {"dimension": 2, "shots": 250, "seed": 1}
 REFERENCE_3D = {**REFERENCE, "dimension": 3}
@@ -50,6 +52,7 @@ DEFAULT_PARTS = ("scene", "switches", "scaling", "study", "warmup", "baseline")
 OPT_IN = ("large", "sobol")
 SCALING_TARGETS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
 SCALING_TIME_S = 0.004  # simulated time of a scaling run: 20 steps, the cloud falls ~110 mm
+SCALING_STEP_US = 200.0  # fixed, so that every cloud takes the same steps whatever its spread
 # A cloud at the reference jet's density in flight (93 shots in ~190 cm3 in 3D, 21 in ~70 cm2
 # of the planar section), in a slab 20-110 mm above the plate, falling at the exit speed with
 # a 7 m/s spread: its size grows with the shots, its density does not.
@@ -277,10 +280,10 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
                       f"{s['in_flight']:.0f}", f"{s['spread']:.0%}"])
     best2d = got["reference 2D (Table 1)"]["shots_per_s"]
     body = "\n".join([
-        f"Default accuracy (kdk, step 200 us: first-impact velocity 2e-5 relative at the "
-        f"reference scene, `peen-doe verify convergence`); medians of {repeats} interleaved "
-        f"runs after a "
-        f"warm-up run; one process, one thread (per core).",
+        f"Default accuracy (kdk, `solver.tolerance` {DEFAULT_TOLERANCE:g}: a step of "
+        f"{load_scene(REFERENCE).step * 1e6:.0f} us in the reference scene, its error "
+        f"measured by `peen-doe verify convergence`); medians of {repeats} interleaved runs "
+        f"after a warm-up run; one process, one thread (per core).",
         "",
         _table(["scene", "shots", "time per scene", "of it kernel", "outside the kernel",
                 "shots/s per core",
@@ -402,7 +405,7 @@ def scaling_scene(dimension: int, target: float, collisions: bool,
     return _with({"dimension": dimension, "seed": seed,
                   "injection": {"initial_states": states.tolist()}},
                  plate={"half_width_mm": half_width * 1e3},
-                 solver={"max_time_s": sim_time},
+                 solver={"max_time_s": sim_time, "step_us": SCALING_STEP_US},
                  physics={"shot_collisions": collisions}, outputs={"events": False})
 
 

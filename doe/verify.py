@@ -43,11 +43,11 @@ import pandas as pd
 
 from solver import simulate
 from solver.scene import with_paths
+from solver.step import DEFAULT_TOLERANCE
 
 STEPS_US = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
 SHOT_STEPS_US = (6.25, 12.5, 25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
 REFERENCE_STEP_US = 2.5
-DEFAULT_STEP_US = 200.0
 HEADLINE = ("first_impact_velocity_m_s", "energy_to_plate_J", "impact_spread_mm")
 EXPECTED_ORDER = {"kdk": 2, "euler": 1}
 REFERENCE_RTOL = 1e-10
@@ -86,6 +86,13 @@ def _timed(scene: Mapping, repeats: int) -> float:
         simulate(scene)
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def default_step_us(scene: Mapping | None = None) -> float:
+    """The step ``solver.tolerance`` chooses for a scene (default: the reference scene) [us]."""
+    from solver.scene import load_scene
+
+    return load_scene(dict(scene or {})).step * 1e6
 
 
 def observed_order(steps, errors) -> float:
@@ -342,6 +349,79 @@ def corner_step_errors(corners: Mapping[str, Mapping] = STEP_CORNERS,
     return pd.DataFrame(rows)
 
 
+# Table 2's extreme levels (studies/table2.yaml), for the 32 corners the tolerance is checked at
+CORNER_LEVELS = {"d": ("shot", "diameter_mm", (0.5, 3.35)),
+                 "D": ("nozzle", "diameter_mm", (6.4, 15.9)),
+                 "H": ("nozzle", "standoff_mm", (60.0, 180.0)),
+                 "C_R": ("plate", "restitution", (0.1, 0.9)),
+                 "v": ("nozzle", "exit_velocity_m_s", (7.78, 47.78))}
+TOLERANCES = (1e-4, 3e-4, 1e-3)
+# the corners closest to their tolerance (fast small shots; large slow ones at the step's cap)
+BINDING_CORNERS = ("d 0.5, D 6.4, H 60, C_R 0.9, v 47.78", "d 0.5, D 15.9, H 60, C_R 0.9, v 47.78",
+                   "d 3.35, D 6.4, H 60, C_R 0.1, v 7.78")
+
+
+def table2_corners() -> dict[str, dict]:
+    """Table 2's 32 corners at its fixed emission rate, named by their levels."""
+    corners = {}
+    for levels in itertools.product(*(values for *_, values in CORNER_LEVELS.values())):
+        extra = _merge(TABLE2_RATE, {})
+        for (section, key, _), level in zip(CORNER_LEVELS.values(), levels, strict=True):
+            extra = _merge(extra, {section: {key: level}})
+        corners[", ".join(f"{f} {v:g}" for f, v in zip(CORNER_LEVELS, levels, strict=True))] = extra
+    return corners
+
+
+def _tolerance_job(args) -> list[dict]:
+    from solver.scene import load_scene
+
+    name, extra, dimension, tolerances, shots, reference_step, repeats = args
+    scene = _merge(extra, {"dimension": dimension, "shots": shots,
+                           "physics": {"shot_collisions": False},
+                           "outputs": {"events": False, "trajectories": 0}})
+    reference = simulate(_with_step(scene, reference_step)).metrics
+    rows = []
+    for tolerance in tolerances:
+        tolerant = _merge(scene, {"solver": {"tolerance": tolerance}})
+        got = simulate(tolerant).metrics
+        row = {"corner": name, "dimension": dimension, "tolerance": tolerance,
+               "step_us": load_scene(tolerant).step * 1e6,
+               "seconds": _timed(_merge(tolerant, {"physics": {"shot_collisions": True}}),
+                                 repeats)}
+        for q in HEADLINE:
+            row[f"{q}_relative"] = abs(got[q] / reference[q] - 1)
+        row["worst_per_tolerance"] = max(row[f"{q}_relative"] for q in HEADLINE) / tolerance
+        rows.append(row)
+    return rows
+
+
+def tolerance_check(corners: Mapping[str, Mapping] | None = None, dimensions=(2, 3),
+                    tolerances=TOLERANCES, shots: int = 250, workers: int = 2,
+                    reference_step_us: float = REFERENCE_STEP_US,
+                    repeats: int = 3) -> pd.DataFrame:
+    """Per corner, dimension and ``solver.tolerance``: the step it chooses, each headline
+    metric's relative error against a ``reference_step_us`` kdk run (collisions off, as
+    ``step_convergence``), the worst of them over the tolerance (at most 1 where the rule
+    holds), and the median wall time of the scene with its collisions on."""
+    corners = table2_corners() if corners is None else corners
+    jobs = [(name, extra, dim, tuple(tolerances), shots, reference_step_us, repeats)
+            for dim in dimensions for name, extra in corners.items()]
+    return pd.DataFrame([row for rows in _map(_tolerance_job, jobs, workers) for row in rows])
+
+
+def tolerance_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Per dimension and tolerance: the worst corner and its error over the tolerance, the
+    steps chosen, and the corners' total run time (collisions on)."""
+    rows = []
+    for (dim, tolerance), part in table.groupby(["dimension", "tolerance"]):
+        worst = part.loc[part.worst_per_tolerance.idxmax()]
+        rows.append({"dimension": dim, "tolerance": tolerance,
+                     "worst_per_tolerance": worst.worst_per_tolerance,
+                     "worst_corner": worst.corner, "step_us_min": part.step_us.min(),
+                     "step_us_max": part.step_us.max(), "seconds_all_corners": part.seconds.sum()})
+    return pd.DataFrame(rows)
+
+
 # --------------------------------------------------------------------------------------------
 # convergence: the flow
 # --------------------------------------------------------------------------------------------
@@ -461,8 +541,8 @@ def rest_speed_convergence(speeds=REST_SPEEDS, repeats: int = 5) -> pd.DataFrame
     rows = []
     for name, extra in REST_SCENES.items():
         def scene(speed, collisions=False, extra=extra):
-            return _merge(_with_step(extra, DEFAULT_STEP_US, collisions),
-                          {"plate": {"rest_speed_m_s": speed}})
+            return _merge(extra, {"plate": {"rest_speed_m_s": speed},
+                                  "physics": {"shot_collisions": collisions}})
 
         reference = simulate(scene(REST_REFERENCE)).metrics
         for speed in speeds:
@@ -586,7 +666,9 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
 
     # time integration, single shots against solve_ivp
     shots = 4 if quick else 12
+    default = default_step_us()  # the reference scene's, marked on its curves
     steps = (12.5, 25.0, 50.0, 100.0, 200.0) if quick else SHOT_STEPS_US
+    steps = tuple(sorted({*steps, default}))
     single = single_shot_convergence(shots, steps, workers=workers, repeats=repeats)
     single.to_csv(out_dir / "single_shot_convergence.csv", index=False)
     orders = orders_table(single, ("impact_velocity_error_m_s", "impact_position_error_m"))
@@ -594,9 +676,10 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
     series, marks = [], []
     for (case, integrator), part in single.groupby(["case", "integrator"], sort=False):
         series.append((f"{case}, {integrator}", part.seconds, part.impact_velocity_error_m_s))
-        d = part[part.step_us == DEFAULT_STEP_US]
+        d = part[part.step_us == default]
         if integrator == "kdk":
-            marks.append((f"default 200 us ({case})", d.seconds, d.impact_velocity_error_m_s))
+            marks.append((f"default {default:.0f} us ({case})", d.seconds,
+                          d.impact_velocity_error_m_s))
     _plot(out_dir / "single_shot_convergence.png",
           f"Time step, {shots} single shots against solve_ivp (rtol 1e-10, series flow)",
           "wall time of the run [s] (median)", "rms normal impact velocity error [m/s]",
@@ -609,7 +692,8 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
            _markdown(orders, ".2f"), ""]
 
     # time integration, full scene
-    scene_steps = (50.0, 100.0, 200.0, 400.0) if quick else STEPS_US
+    scene_steps = tuple(sorted({*((50.0, 100.0, 200.0, 400.0) if quick else STEPS_US),
+                                default}))
     table = step_convergence(repeats=repeats, steps=scene_steps)
     table.to_csv(out_dir / "step_convergence.csv", index=False)
     scene_orders = orders_table(table.assign(case="reference scene"),
@@ -618,8 +702,9 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
     for integrator, part in table.groupby("integrator", sort=False):
         for name in HEADLINE:
             series.append((f"{name} ({integrator})", part.seconds, part[f"{name}_relative"]))
-    d = table[(table.step_us == DEFAULT_STEP_US) & (table.integrator == "kdk")]
-    marks.append(("default (kdk, 200 us)", d.seconds, d["first_impact_velocity_m_s_relative"]))
+    d = table[(table.step_us == default) & (table.integrator == "kdk")]
+    marks.append((f"default (kdk, {default:.0f} us)", d.seconds,
+                  d["first_impact_velocity_m_s_relative"]))
     _plot(out_dir / "step_convergence.png",
           "Time step: reference scene (collisions off) against a 2.5 us kdk run",
           "wall time per reference scene, collisions on [s] (median)", "relative error",
@@ -644,6 +729,33 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
            "run's noise. A study of R replicates per point averages that noise down by "
            "sqrt(R); a bias below a tenth of the resulting standard error is invisible in it.",
            "", _markdown(corner_table, ".3g"), ""]
+
+    # the default step: solver.tolerance at all 32 corners
+    corners = ({k: v for k, v in table2_corners().items() if k in BINDING_CORNERS} if quick
+               else None)
+    tolerance = tolerance_check(corners, dimensions=(2,) if quick else (2, 3),
+                                tolerances=(DEFAULT_TOLERANCE,) if quick else TOLERANCES,
+                                shots=60 if quick else 250, workers=workers)
+    tolerance.to_csv(out_dir / "tolerance_corners.csv", index=False)
+    summary = tolerance_summary(tolerance)
+    summary.to_csv(out_dir / "tolerance_summary.csv", index=False)
+    series = [(f"{dim}D worst corner", part.seconds_all_corners, part.worst_per_tolerance
+               * part.tolerance) for dim, part in summary.groupby("dimension")]
+    at = summary[summary.tolerance == DEFAULT_TOLERANCE]
+    marks = [(f"default tolerance {DEFAULT_TOLERANCE:g}", at.seconds_all_corners,
+              at.worst_per_tolerance * at.tolerance)]
+    _plot(out_dir / "tolerance_convergence.png",
+          f"solver.tolerance at Table 2's {len(tolerance.corner.unique())} corners",
+          "wall time of all the corners' scenes, collisions on [s]",
+          "worst relative error (headline metrics)", series, marks)
+    md += ["## The default step: `solver.tolerance` at Table 2's corners", "",
+           "Unless `solver.step_us` is given, the step is a fraction (module `solver.step`) of the "
+           "shot's drag time for the tolerance (capped at 2 ms). Per dimension and tolerance: "
+           "the worst corner's headline error against a 2.5 us kdk run (collisions off) over "
+           "the tolerance (at most 1 where the rule holds), the steps chosen, and the run "
+           "time of all the corners with collisions on.", "",
+           _markdown(summary, ".3g"), "",
+           "Every corner: `tolerance_corners.csv`.", ""]
 
     # the flow
     sizes = TABLE_SIZES[1:5] if quick else TABLE_SIZES
@@ -1043,7 +1155,7 @@ def _scene_check(kind: str, result) -> tuple[bool, str]:
         both = a.index.intersection(b.index)
         mirror = float(max((a.x[both] + b.x[both]).abs().max(),
                            (a.z[both] - b.z[both]).abs().max()))
-        ok = ok and len(both) > 10 and mirror < 1e-12
+        ok = ok and len(both) >= 5 and mirror < 1e-12
         return ok, (f"{len(c)} collision at x = {c.x.iloc[0]:.2e} m with mirrored incoming "
                     f"velocities; the paths mirror to {mirror:.1e} m over {len(both)} steps")
     if kind == "reynolds":

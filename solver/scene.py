@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from solver.step import DEFAULT_TOLERANCE, default_step
+
 
 class SceneError(ValueError):
     """A scene that the solver cannot run; the message names the key and what is allowed."""
@@ -85,8 +87,12 @@ SCHEMA: dict[str, Field] = {
                                       doc="shot-shot restitution; 1 is elastic"),
     "solver.integrator": Field("kdk", str, choices=("kdk", "euler"),
                                doc="kdk: 2nd-order kick-drift-kick; euler: 1st-order"),
-    "solver.step_us": Field(200.0, float, 0, 1e5, low_open=True,
-                            doc="time step; contacts are exact at any step (swept paths)"),
+    "solver.step_us": Field(None, float, 0, 1e5, low_open=True, optional=True,
+                            doc="time step; default: chosen from solver.tolerance and the "
+                                "shot's drag time (contacts are exact at any step)"),
+    "solver.tolerance": Field(DEFAULT_TOLERANCE, float, 0, 0.1, low_open=True,
+                              doc="relative step error aimed at on the plate metrics; sets the "
+                                  "step unless step_us is given"),
     "solver.max_time_s": Field(None, float, 0, 1e6, low_open=True, optional=True,
                                doc="simulated time limit; default: emission time + 10 s"),
     "solver.flow_terms": Field(None, int, 1, 200000, optional=True,
@@ -225,7 +231,8 @@ class Scene:
     shot_collisions: bool
     shot_restitution: float
     integrator: str
-    step: float  # s
+    step: float  # s: solver.step_us, or the one solver.tolerance asks for
+    tolerance: float  # relative
     max_time: float | None  # s
     flow_terms: int | None
     trajectories: int
@@ -313,6 +320,13 @@ def _build(v: dict[str, Any], source: dict) -> Scene:
     g = v["gravity_m_s2"] if v["physics.gravity"] else 0.0
     if states is not None:
         source["shots"] = shots
+    drag = v["physics.drag"] and v["air.density_kg_m3"] > 0
+    speed = (v["nozzle.exit_velocity_m_s"] if states is None else  # the fastest start
+             float(np.max(np.linalg.norm(states[:, dimension:], axis=1))))
+    step = (v["solver.step_us"] * 1e-6 if v["solver.step_us"] is not None else
+            default_step(v["solver.tolerance"], speed, d,
+                         v["shot.density_kg_m3"], v["air.density_kg_m3"],
+                         v["air.viscosity_pa_s"], v["physics.added_mass"], drag))
     return Scene(
         dimension=dimension,
         shots=shots,
@@ -334,13 +348,14 @@ def _build(v: dict[str, Any], source: dict) -> Scene:
         air_density=v["air.density_kg_m3"],
         air_viscosity=v["air.viscosity_pa_s"],
         gravity=(0.0, 0.0, -g),
-        drag=v["physics.drag"] and v["air.density_kg_m3"] > 0,
+        drag=drag,
         jet=v["physics.jet"],
         added_mass=v["physics.added_mass"],
         shot_collisions=v["physics.shot_collisions"],
         shot_restitution=v["physics.shot_restitution"],
         integrator=v["solver.integrator"],
-        step=v["solver.step_us"] * 1e-6,
+        step=step,
+        tolerance=v["solver.tolerance"],
         max_time=v["solver.max_time_s"],
         flow_terms=v["solver.flow_terms"],
         trajectories=v["outputs.trajectories"],

@@ -17,6 +17,7 @@ from solver.drag import drag_coefficient, relax_factor
 from solver.flow import jet_velocity
 from solver.nozzle import jet_parameters
 from solver.scene import load_scene
+from solver.step import MAX_STEP, TOLERANCE_EXPONENT
 
 D = 1.18e-3
 RHO_P, RHO_F, MU, G = 7850.0, 1.204, 1.81e-5, 9.81
@@ -193,7 +194,8 @@ def test_low_restitution_ends_with_resting_shots():
     # (2, 0.2, 0.02 m/s) towards infinitely many impacts; below the rebound threshold it rests,
     # slides on the frictionless plate and leaves at the edge
     res = simulate(one_shot([0.0, 0.01, 0.5, -2.0], physics={"drag": False},
-                            plate={"restitution": 0.1}, outputs={"trajectories": 1}))
+                            plate={"restitution": 0.1}, outputs={"trajectories": 1},
+                            solver={"step_us": 200.0}))
     m = res.metrics
     assert res.status == "success"
     assert m["resting_contacts"] == 1 and m["plate_impacts"] <= 4
@@ -204,7 +206,7 @@ def test_low_restitution_ends_with_resting_shots():
         0.5 * load_scene({}).shot_mass * res.impacts.vz.iloc[0] ** 2, rel=1e-6)
     # (no drag: gravity alone returns each rebound at its own speed, so the energies telescope
     # to the first impact's normal energy; the straight drift is off the parabola by g h^2 / 8,
-    # which at the default step moves the rebound speeds by ~1e-7 relative)
+    # which at 200 us moves the rebound speeds by ~1e-7 relative)
     # and the full jet at C_r = 0.1 ends too, with a bounded number of impacts
     jet = simulate({"shots": 60, "plate": {"restitution": 0.1}})
     assert jet.status == "success"
@@ -261,6 +263,9 @@ def test_switched_off_outputs_are_absent():
     ({"injection": {"initial_states": [[0.0, 0.1, 0.0]]}}, "injection.initial_states"),
     ({"injection": {"initial_states": [[0.0, -0.1, 0.0, 1.0]]}}, "injection.initial_states"),
     ({"injection": {"initial_states": "0 0.1 0 -28"}}, "injection.initial_states"),
+    ({"solver": {"tolerance": 0.0}}, "solver.tolerance"),
+    ({"solver": {"tolerance": 0.5}}, "solver.tolerance"),
+    ({"solver": {"step_us": 0.0}}, "solver.step_us"),
 ])
 def test_bad_scenes_fail_before_any_work_naming_the_key(scene, key):
     with pytest.raises(SceneError, match=key.replace(".", r"\.")) as err:
@@ -304,6 +309,19 @@ def test_shots_pressed_together_slower_than_the_rebound_threshold_stay_in_contac
     speeds = path.groupby("shot").apply(lambda f: np.diff(f.x.to_numpy())[-1] / np.diff(
         f.t.to_numpy())[-1])
     assert np.allclose(speeds, 1.00005, rtol=1e-9)
+
+
+def test_the_step_follows_the_tolerance_unless_one_is_given():
+    reference = load_scene({})
+    assert load_scene({"solver": {"step_us": 200.0}}).step == pytest.approx(200e-6)
+    # the error grows about as h^1.25: a tolerance of 1e-3, not 3e-4, buys (10/3)^0.8 the step
+    looser = load_scene({"solver": {"tolerance": 1e-3}})
+    assert looser.step / reference.step == pytest.approx((10 / 3) ** TOLERANCE_EXPONENT)
+    # small fast shots relax to the air sooner (drag time 0.20 s against 0.83 s): finer steps
+    fast_small = load_scene({"shot": {"diameter_mm": 0.5}, "nozzle": {"exit_velocity_m_s": 47.78}})
+    assert fast_small.step < reference.step / 3
+    # without drag the step only sets the straight drifts' offset from the parabola: the cap
+    assert load_scene({"physics": {"drag": False}}).step == MAX_STEP
 
 
 def test_a_slow_bouncy_scene_ends_within_the_default_time_limit():
