@@ -54,7 +54,9 @@ Params = namedtuple("Params", [
 ])
 Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
                            "density_ratio"])
-Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot"])
+# all_pairs_max: up to this many shots in flight every pair is tested, in one tight loop, with
+# no bounds and no grid (the cells' sweep costs more per candidate than it saves below it)
+Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot", "all_pairs_max"])
 
 # The shots in flight live in two arrays, a row per shot, because numba reference-counts every
 # array argument at every call (about 20 ns an array): eleven arrays made a call cost more than
@@ -245,15 +247,23 @@ def reach_cells(bound, fast_bound, span, side, radius):
 
 
 @nb.njit(cache=True, inline="always")
-def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, contact):
-    """Drift time at which shots i and j (at their positions at drift times ti0, tj0) touch;
-    inf if they do not. Scalars only, so the search loops can inline it for free."""
+def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, contact, h):
+    """Drift time at which shots i and j (at their positions at drift times ti0, tj0) touch
+    before h; inf if they do not. Scalars only, so the search loops can inline it for free."""
     t0 = max(ti0, tj0)  # both extrapolated to t0
     ti = t0 - ti0
     tj = t0 - tj0
-    return t0 + pair_time_of_impact(
-        (xj + vxj * tj) - (xi + vxi * ti), (yj + vyj * tj) - (yi + vyi * ti),
-        (zj + vzj * tj) - (zi + vzi * ti), vxj - vxi, vyj - vyi, vzj - vzi, contact)
+    dx = (xj + vxj * tj) - (xi + vxi * ti)
+    dy = (yj + vyj * tj) - (yi + vyi * ti)
+    dz = (zj + vzj * tj) - (zi + vzi * ti)
+    ux = vxj - vxi
+    uy = vyj - vyi
+    uz = vzj - vzi
+    span = h - t0  # most candidates are too far apart on some axis to close the gap by h
+    if (abs(dz) > contact + abs(uz) * span or abs(dx) > contact + abs(ux) * span
+            or abs(dy) > contact + abs(uy) * span):
+        return np.inf
+    return t0 + pair_time_of_impact(dx, dy, dz, ux, uy, uz, contact)
 
 
 @nb.njit(cache=True, inline="always")
@@ -280,6 +290,16 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
             push(times, ints, size, t_plate, i, -1, tag[i, VERSION], 0)
         if contacts is None:
             continue
+        if side_x == np.inf:  # all pairs (few shots in flight): each pair once at the start
+            for j in range(i + 1 if later_only else 0, order.size):
+                if j == i or kin[j, LOCAL_TIME] >= h:
+                    continue
+                hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                               kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
+                               kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact, h)
+                if hit < h:
+                    push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
+            continue
         i_fast = tag[i, FAST]
         mx, my, mz = 1, 1, 1  # how many cells around the search looks, per axis
         fast_in_cells = False  # (a bulk shot's fast partners come from the cells)
@@ -301,7 +321,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
                         continue
                     hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
                                    kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
-                                   kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact)
+                                   kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact, h)
                     if hit < h:
                         push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
         cx, cy, cz = cell_coords(cell_of[i], dims)
@@ -322,7 +342,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
                         hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
                                        kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z],
                                        kin[j, VX], kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME],
-                                       contact)
+                                       contact, h)
                         if hit < h:
                             push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
 
@@ -552,7 +572,11 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
         n_fast = 0
-        if contacts is not None:
+        all_pairs = contacts is not None and n <= contacts.all_pairs_max
+        if all_pairs:
+            for i in range(n):
+                tag[i, FAST] = 0
+        elif contacts is not None:
             (cx, cy, cz), (bx, by, bz) = _velocity_bounds(kin, n)
             for i in range(n):
                 kin[i, BX] = max(SPEED_MARGIN * abs(kin[i, VX] - cx), bx)
@@ -568,6 +592,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         side_x = 2.0 * p.radius + 2.0 * bx * span
         side_y = 2.0 * p.radius + 2.0 * by * span
         side_z = 2.0 * p.radius + 2.0 * bz * span
+        if all_pairs:  # one cell holds every shot
+            side_x, side_y, side_z = np.inf, np.inf, np.inf
         grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
         if contacts is not None:
             cells = build_cells(kin, n, side_x, side_y, side_z,
@@ -604,7 +630,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             for k in (i, j):
                 if k < 0:
                     continue
-                if contacts is not None:  # its new velocity may widen its bound
+                if contacts is not None and not all_pairs:  # its new velocity may widen its bound
                     kin[k, BX] = max(kin[k, BX], SPEED_MARGIN * abs(kin[k, VX] - cx))
                     kin[k, BY] = max(kin[k, BY], SPEED_MARGIN * abs(kin[k, VY] - cy))
                     kin[k, BZ] = max(kin[k, BZ], SPEED_MARGIN * abs(kin[k, VZ] - cz))

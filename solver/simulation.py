@@ -20,6 +20,10 @@ from solver.scene import Scene, load_scene
 
 CHUNK_SHOTS = 65536  # shots sampled per chunk: bounds memory whatever the shots per run
 MAX_CELLS_PER_SHOT = 8
+# shots in flight up to which every pair is tested instead of searching cells: where the two
+# cost the same per shot-step on clouds at the reference jet's density (bench's scaling scenes:
+# 2D 50-100 shots, 3D 100-200; a 2D cell sweep visits 9 cells, a 3D one 27)
+ALL_PAIRS_MAX = {2: 64, 3: 160}
 # s beyond the last emission before a run is cut (status max_time): a slow shot bouncing at
 # C_r 0.9 far from the axis, where the wall jet is weak, takes about 3 s to settle and slide out
 DEFAULT_TIME_MARGIN = 10.0
@@ -43,7 +47,8 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     if sc.drag:
         drag = K.Drag(sc.shot_diameter, sc.air_density, sc.air_viscosity,
                       inertia_factor(sc.density_ratio, sc.added_mass), sc.density_ratio)
-    contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT) if sc.shot_collisions else None
+    contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT,
+                          ALL_PAIRS_MAX[sc.dimension]) if sc.shot_collisions else None
     params = _params(sc, nozzle)
     counters = np.zeros(M.N_COUNTERS)
     hist = np.zeros((len(HISTOGRAMS), sc.bins)) if sc.histograms else None
