@@ -139,7 +139,7 @@ def _table(log, columns: tuple[str, ...], dimension: int, drop: tuple[str, ...] 
     keep = [c for c in columns
             if c not in drop and not (dimension == 2 and c.startswith(("y", "vy")))]
     return pd.DataFrame({c: rows[:, columns.index(c)].astype(INTEGER_COLUMNS.get(c, np.float64))
-                         for c in keep})
+                         for c in keep}, copy=False)  # fresh columns: a quarter faster
 
 
 def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
