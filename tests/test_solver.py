@@ -230,6 +230,27 @@ def test_results_do_not_depend_on_chunk_size(monkeypatch):
 
 
 @pytest.mark.parametrize("dimension", [2, 3])
+def test_testing_every_pair_and_the_cell_grid_find_the_same_collisions(monkeypatch, dimension):
+    # the two contact searches are independent (every pair in one loop; cells sized by the
+    # bulk's velocity bounds, fast shots searching further): in a dense jet, with hundreds of
+    # collisions and shots scattered by them, they must find the same contacts at the same times
+    scene = {"dimension": dimension, "shots": 200, "nozzle": {"mass_flow_kg_min": 50.0},
+             "plate": {"restitution": 0.1}}
+    monkeypatch.setitem(simulation.ALL_PAIRS_MAX, dimension, 10**9)
+    every_pair = simulate(scene)
+    monkeypatch.setitem(simulation.ALL_PAIRS_MAX, dimension, 0)
+    cells = simulate(scene)
+    assert every_pair.metrics["shot_collisions"] > 150  # measured 2D 1105, 3D 178
+    assert cells.metrics == every_pair.metrics
+    assert cells.impacts.equals(every_pair.impacts)
+    for got in (every_pair, cells):  # a pair may be booked as (i, j) or (j, i)
+        got.collisions[["shot_i", "shot_j"]] = np.sort(
+            got.collisions[["shot_i", "shot_j"]].to_numpy(), axis=1)
+    assert np.array_equal(cells.collisions[["t", "shot_i", "shot_j"]].to_numpy(),
+                          every_pair.collisions[["t", "shot_i", "shot_j"]].to_numpy())
+
+
+@pytest.mark.parametrize("dimension", [2, 3])
 def test_both_dimensions_run_and_every_shot_is_accounted_for(dimension):
     res = simulate({"dimension": dimension, "shots": 100})
     m = res.metrics
