@@ -166,9 +166,12 @@ def _execute_batch(model: Callable, scenes: list[Mapping]) -> list[dict]:
 def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
     """Runs in batches of up to MAX_BATCH, at least 8 batches per worker: a task's round trip
     (pickling, the pool's bookkeeping) costs about as much as a small scene, so one task per
-    run kept 2 workers near 1.65x; a batch pays it once."""
-    size = max(1, min(MAX_BATCH, len(runs) // (8 * workers)))
-    return [runs[k:k + size] for k in range(0, len(runs), size)]
+    run kept 2 workers near 1.65x; a batch pays it once. As many batches for each worker, of
+    sizes differing by at most one: 25 batches on 2 workers left one idle for a whole batch."""
+    per_worker = max(8, math.ceil(len(runs) / (workers * MAX_BATCH)))
+    count = max(1, min(len(runs), workers * per_worker))
+    edges = [round(k * len(runs) / count) for k in range(count + 1)]
+    return [runs[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
 def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None
