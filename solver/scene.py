@@ -90,9 +90,9 @@ SCHEMA: dict[str, Field] = {
     "solver.step_us": Field(None, float, 0, 1e5, low_open=True, optional=True,
                             doc="time step; default: chosen from solver.tolerance and the "
                                 "shot's drag time (contacts are exact at any step)"),
-    "solver.tolerance": Field(DEFAULT_TOLERANCE, float, 0, 0.1, low_open=True,
+    "solver.tolerance": Field(DEFAULT_TOLERANCE, float, 1e-4, 1e-3,
                               doc="relative step error aimed at on the plate metrics; sets the "
-                                  "step unless step_us is given"),
+                                  "step unless step_us is given (the range verify checks)"),
     "solver.max_time_s": Field(None, float, 0, 1e6, low_open=True, optional=True,
                                doc="simulated time limit; default: emission time + 10 s"),
     "solver.flow_terms": Field(None, int, 1, 200000, optional=True,

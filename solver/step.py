@@ -14,7 +14,7 @@ from __future__ import annotations
 from solver.drag import drag_rate, inertia_factor
 
 DEFAULT_TOLERANCE = 3e-4  # relative; the worst Table 2 corner's error at the old fixed 200 us
-STEP_PER_DRAG_TIME = 7e-4  # h / tau at DEFAULT_TOLERANCE: 0.6 of the tolerance at the worst corner
+STEP_PER_DRAG_TIME = 7e-4  # h / tau at DEFAULT_TOLERANCE: 0.65 of it at the worst corner
 TOLERANCE_EXPONENT = 0.8  # h grows as tolerance ** (1 / 1.25), the error's order in h
 MAX_STEP = 2e-3  # s: the largest step the calibration covers (large slow shots reach it)
 

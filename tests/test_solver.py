@@ -286,6 +286,7 @@ def test_switched_off_outputs_are_absent():
     ({"injection": {"initial_states": "0 0.1 0 -28"}}, "injection.initial_states"),
     ({"solver": {"tolerance": 0.0}}, "solver.tolerance"),
     ({"solver": {"tolerance": 0.5}}, "solver.tolerance"),
+    ({"solver": {"tolerance": 1e-6}}, "solver.tolerance"),
     ({"solver": {"step_us": 0.0}}, "solver.step_us"),
 ])
 def test_bad_scenes_fail_before_any_work_naming_the_key(scene, key):
