@@ -275,9 +275,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
     Bulk shots look one cell around; a fast shot looks as far as its bound and the fastest
     shot's need, so it finds every partner it can meet, and its pairs are its own to queue. A
     bulk shot rescheduled after a contact checks the fast ones too: from their list, or, once
-    the list is longer than the cells a fast partner could come from, in those cells. With
-    one cell for all (few shots in flight) every pair is tested from one list, without the
-    cells' bookkeeping.
+    the list is longer than the cells a fast partner could come from, in those cells.
     """
     cell_of, order, start, dims = cells
     times, ints, size = queue
@@ -292,14 +290,22 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
             push(times, ints, size, t_plate, i, -1, tag[i, VERSION], 0)
         if contacts is None:
             continue
-        all_pairs = side_x == np.inf  # (few shots in flight: one cell, no bounds)
+        if side_x == np.inf:  # all pairs (few shots in flight): each pair once at the start
+            # (its own loop, like the fast list's below: one loop for both, choosing its
+            # candidates per pair, ran the 2D kernel 2 % and the 3D one 4 % slower)
+            for j in range(i + 1 if later_only else 0, order.size):
+                if j == i or kin[j, LOCAL_TIME] >= h:
+                    continue
+                hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                               kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
+                               kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact, h)
+                if hit < h:
+                    push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
+            continue
         i_fast = tag[i, FAST]
         mx, my, mz = 1, 1, 1  # how many cells around the search looks, per axis
         fast_in_cells = False  # (a bulk shot's fast partners come from the cells)
-        first, listed = 0, 0  # candidates from a list: every shot (all pairs), or the fast ones
-        if all_pairs:  # each pair once in the first pass
-            first, listed = (i + 1 if later_only else 0), order.size
-        elif i_fast:
+        if i_fast:
             mx = reach_cells(kin[i, BX], fast_x, span, side_x, p.radius)
             my = reach_cells(kin[i, BY], fast_y, span, side_y, p.radius)
             mz = reach_cells(kin[i, BZ], fast_z, span, side_z, p.radius)
@@ -311,18 +317,15 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
             if fast_in_cells:
                 mx, my, mz = fx, fy, fz
             else:
-                listed = n_fast
-        for q in range(first, listed):
-            j = q if all_pairs else fast[q]
-            if j == i or kin[j, LOCAL_TIME] >= h:
-                continue
-            hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY], kin[i, VZ],
-                           ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX], kin[j, VY],
-                           kin[j, VZ], kin[j, LOCAL_TIME], contact, h)
-            if hit < h:
-                push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
-        if all_pairs:
-            continue
+                for q in range(n_fast):
+                    j = fast[q]
+                    if j == i or kin[j, LOCAL_TIME] >= h:
+                        continue
+                    hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
+                                   kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
+                                   kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME], contact, h)
+                    if hit < h:
+                        push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
         cx, cy, cz = cell_coords(cell_of[i], dims)
         x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
         for ax in range(x0, x1):
