@@ -373,8 +373,6 @@ def table2_corners() -> dict[str, dict]:
 
 
 def _tolerance_job(args) -> list[dict]:
-    from solver.scene import load_scene
-
     name, extra, dimension, tolerances, shots, reference_step, repeats = args
     scene = _merge(extra, {"dimension": dimension, "shots": shots,
                            "physics": {"shot_collisions": False},
@@ -385,7 +383,7 @@ def _tolerance_job(args) -> list[dict]:
         tolerant = _merge(scene, {"solver": {"tolerance": tolerance}})
         got = simulate(tolerant).metrics
         row = {"corner": name, "dimension": dimension, "tolerance": tolerance,
-               "step_us": load_scene(tolerant).step * 1e6,
+               "step_us": default_step_us(tolerant),
                "seconds": _timed(_merge(tolerant, {"physics": {"shot_collisions": True}}),
                                  repeats)}
         for q in HEADLINE:
