@@ -43,7 +43,7 @@ import pandas as pd
 
 from solver import simulate
 from solver.scene import with_paths
-from solver.step import DEFAULT_TOLERANCE
+from solver.step import DEFAULT_TOLERANCE, STEP_PER_DRAG_TIME
 
 STEPS_US = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
 SHOT_STEPS_US = (6.25, 12.5, 25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
@@ -356,6 +356,7 @@ CORNER_LEVELS = {"d": ("shot", "diameter_mm", (0.5, 3.35)),
                  "C_R": ("plate", "restitution", (0.1, 0.9)),
                  "v": ("nozzle", "exit_velocity_m_s", (7.78, 47.78))}
 TOLERANCES = (1e-4, 3e-4, 1e-3)
+CALIBRATION_STEPS_US = (100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0, 6400.0)
 # the corners closest to their tolerance (fast small shots; large slow ones at the step's cap)
 BINDING_CORNERS = ("d 0.5, D 6.4, H 60, C_R 0.9, v 47.78", "d 0.5, D 15.9, H 60, C_R 0.9, v 47.78",
                    "d 3.35, D 6.4, H 60, C_R 0.1, v 7.78")
@@ -372,25 +373,37 @@ def table2_corners() -> dict[str, dict]:
     return corners
 
 
-def _tolerance_job(args) -> list[dict]:
-    name, extra, dimension, tolerances, shots, reference_step, repeats = args
+def _corner_job(args) -> list[dict]:
+    """One corner in one dimension: the headline metrics' relative errors against a
+    reference-step kdk run (collisions off) for each of ``settings``, (label, solver section)
+    pairs; with ``repeats``, the median wall time of the scene with its collisions on."""
+    name, extra, dimension, settings, shots, reference_step, repeats = args
     scene = _merge(extra, {"dimension": dimension, "shots": shots,
                            "physics": {"shot_collisions": False},
                            "outputs": {"events": False, "trajectories": 0}})
     reference = simulate(_with_step(scene, reference_step)).metrics
     rows = []
-    for tolerance in tolerances:
-        tolerant = _merge(scene, {"solver": {"tolerance": tolerance}})
-        got = simulate(tolerant).metrics
-        row = {"corner": name, "dimension": dimension, "tolerance": tolerance,
-               "step_us": default_step_us(tolerant),
-               "seconds": _timed(_merge(tolerant, {"physics": {"shot_collisions": True}}),
-                                 repeats)}
+    for label, solver in settings:
+        varied = _merge(scene, {"solver": solver})
+        got = simulate(varied).metrics
+        row = {"corner": name, "dimension": dimension, **label,
+               "step_us": default_step_us(varied)}
+        if repeats:
+            row["seconds"] = _timed(_merge(varied, {"physics": {"shot_collisions": True}}),
+                                    repeats)
         for q in HEADLINE:
             row[f"{q}_relative"] = abs(got[q] / reference[q] - 1)
-        row["worst_per_tolerance"] = max(row[f"{q}_relative"] for q in HEADLINE) / tolerance
+        row["worst_relative"] = max(row[f"{q}_relative"] for q in HEADLINE)
         rows.append(row)
     return rows
+
+
+def _corners_table(corners, dimensions, settings, shots, workers, reference_step_us,
+                   repeats) -> pd.DataFrame:
+    corners = table2_corners() if corners is None else corners
+    jobs = [(name, extra, dim, settings, shots, reference_step_us, repeats)
+            for dim in dimensions for name, extra in corners.items()]
+    return pd.DataFrame([row for rows in _map(_corner_job, jobs, workers) for row in rows])
 
 
 def tolerance_check(corners: Mapping[str, Mapping] | None = None, dimensions=(2, 3),
@@ -401,10 +414,31 @@ def tolerance_check(corners: Mapping[str, Mapping] | None = None, dimensions=(2,
     metric's relative error against a ``reference_step_us`` kdk run (collisions off, as
     ``step_convergence``), the worst of them over the tolerance (at most 1 where the rule
     holds), and the median wall time of the scene with its collisions on."""
+    settings = [({"tolerance": t}, {"tolerance": t}) for t in tolerances]
+    table = _corners_table(corners, dimensions, settings, shots, workers, reference_step_us,
+                           repeats)
+    return table.assign(worst_per_tolerance=table.worst_relative / table.tolerance)
+
+
+def drag_time_sweep(corners: Mapping[str, Mapping] | None = None, dimensions=(2, 3),
+                    steps=CALIBRATION_STEPS_US, shots: int = 250, workers: int = 2,
+                    reference_step_us: float = REFERENCE_STEP_US) -> pd.DataFrame:
+    """The data ``solver.step``'s rule was calibrated on: per corner, dimension and fixed
+    step, each headline metric's relative error (as ``tolerance_check``) and h / tau, tau the
+    shot's drag time at a slip of its exit speed."""
+    from solver.scene import load_scene
+    from solver.step import drag_time
+
+    settings = [({}, {"step_us": step}) for step in steps]
+    table = _corners_table(corners, dimensions, settings, shots, workers, reference_step_us, 0)
     corners = table2_corners() if corners is None else corners
-    jobs = [(name, extra, dim, tuple(tolerances), shots, reference_step_us, repeats)
-            for dim in dimensions for name, extra in corners.items()]
-    return pd.DataFrame([row for rows in _map(_tolerance_job, jobs, workers) for row in rows])
+    tau = {}
+    for name, extra in corners.items():
+        sc = load_scene(extra)
+        tau[name] = drag_time(sc.exit_velocity, sc.shot_diameter, sc.shot_density,
+                              sc.air_density, sc.air_viscosity, sc.added_mass)
+    return table.assign(drag_time_s=table.corner.map(tau),
+                        h_over_tau=table.step_us * 1e-6 / table.corner.map(tau))
 
 
 def tolerance_summary(table: pd.DataFrame) -> pd.DataFrame:
@@ -727,6 +761,33 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
            "run's noise. A study of R replicates per point averages that noise down by "
            "sqrt(R); a bias below a tenth of the resulting standard error is invisible in it.",
            "", _markdown(corner_table, ".3g"), ""]
+
+    # what the default step's rule was calibrated on: fixed steps at all 32 corners
+    corners = ({k: v for k, v in table2_corners().items() if k in BINDING_CORNERS} if quick
+               else None)
+    sweep = drag_time_sweep(corners, dimensions=(2,) if quick else (2, 3),
+                            steps=(200.0, 800.0) if quick else CALIBRATION_STEPS_US,
+                            shots=60 if quick else 250, workers=workers)
+    sweep.to_csv(out_dir / "drag_time_sweep.csv", index=False)
+    sweep = sweep.assign(d=sweep.corner.str.extract(r"^d ([\d.]+)")[0],
+                         v=sweep.corner.str.extract(r"v ([\d.]+)$")[0])
+    grouped = sweep.groupby(["dimension", "d", "v", "step_us"], as_index=False).agg(
+        h_over_tau=("h_over_tau", "first"), worst_relative=("worst_relative", "max"))
+    series = [(f"{dim}D, d {d} mm, v {v} m/s", part.h_over_tau, part.worst_relative)
+              for (dim, d, v), part in grouped.groupby(["dimension", "d", "v"])]
+    marks = [(f"the rule at tolerance {DEFAULT_TOLERANCE:g}", [STEP_PER_DRAG_TIME],
+              [DEFAULT_TOLERANCE])]
+    _plot(out_dir / "drag_time_sweep.png",
+          "Step error at Table 2's corners against h / tau (collisions off, vs 2.5 us)",
+          "h / tau (tau: drag time at the exit speed)",
+          "worst relative error (headline metrics; max over D, H, C_R)", series, marks)
+    md += ["## The default step's rule: the error against h / tau at Table 2's corners", "",
+           "Each corner at fixed steps against a 2.5 us kdk run (collisions off); tau is the "
+           "shot's drag time at a slip of its exit speed. Least-squares slope of log(worst "
+           f"headline error) against log(h / tau) over every corner and step: "
+           f"{observed_order(sweep.h_over_tau, sweep.worst_relative):.2f}. `solver.step` "
+           f"takes h = {STEP_PER_DRAG_TIME:g} tau at the default tolerance; every corner and "
+           "step: `drag_time_sweep.csv`, the plot `drag_time_sweep.png`.", ""]
 
     # the default step: solver.tolerance at all 32 corners
     corners = ({k: v for k, v in table2_corners().items() if k in BINDING_CORNERS} if quick
