@@ -327,13 +327,15 @@ TABLE2_RATE = {"nozzle": {"rate_shots_s": 1951.5}}
 def corner_step_errors(corners: Mapping[str, Mapping] = STEP_CORNERS,
                        steps=(100.0, 200.0, 400.0, 800.0), replicates: int = 12) -> pd.DataFrame:
     """Per corner and step: each headline metric's relative error against a 2.5 us run
-    (collisions off, as ``step_convergence``), the relative replicate spread of a 250-shot run
+    (collisions off, as ``tolerance_check``), the relative replicate spread of a 250-shot run
     (``replicates`` seeds at the default step) and their ratio: the step's bias in units of the
     noise a study averages away."""
     rows = []
     for name, extra in corners.items():
         scene = _merge(TABLE2_RATE, extra)
-        table = step_convergence(scene, repeats=1, steps=steps, integrators=("kdk",))
+        table = _corners_table({name: scene}, (2,), [({"step_us": s}, {"step_us": s})
+                                                     for s in steps], 250, 1,
+                               REFERENCE_STEP_US, 0)
         spread = {}
         values = [simulate(_merge(scene, {"seed": 100 + k})).metrics for k in range(replicates)]
         for q in HEADLINE:
@@ -386,8 +388,8 @@ def _corner_job(args) -> list[dict]:
     for label, solver in settings:
         varied = _merge(scene, {"solver": solver})
         got = simulate(varied).metrics
-        row = {"corner": name, "dimension": dimension, **label,
-               "step_us": default_step_us(varied)}
+        row = {"corner": name, "dimension": dimension, "step_us": default_step_us(varied),
+               **label}  # (a fixed step's label keeps its own value, free of round-off)
         if repeats:
             row["seconds"] = _timed(_merge(varied, {"physics": {"shot_collisions": True}}),
                                     repeats)
@@ -429,7 +431,7 @@ def drag_time_sweep(corners: Mapping[str, Mapping] | None = None, dimensions=(2,
     from solver.scene import load_scene
     from solver.step import drag_time
 
-    settings = [({}, {"step_us": step}) for step in steps]
+    settings = [({"step_us": step}, {"step_us": step}) for step in steps]
     table = _corners_table(corners, dimensions, settings, shots, workers, reference_step_us, 0)
     corners = table2_corners() if corners is None else corners
     tau = {}
