@@ -31,16 +31,22 @@ NETCDF_ENGINE = "scipy"  # netCDF3: no extra dependency; int64 is stored as int3
 DEPENDENCIES = ("numpy", "numba", "scipy", "xarray", "SALib", "pydoe")
 
 
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write a file so that it is either absent, the old one, or complete (fsync, rename)."""
+def atomic_write(path: Path, data: bytes, durable: bool = True) -> None:
+    """Write a file so that it is either absent, the old one, or complete (rename over it).
+
+    ``durable`` also fsyncs it before the rename, so that it survives a power cut, not only a
+    killed process. Run records skip that: a record torn by a power cut does not parse, and
+    the store recomputes it, while the fsync cost a sixth of a reference run.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as file:
             file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
+            if durable:
+                file.flush()
+                os.fsync(file.fileno())
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

@@ -110,6 +110,18 @@ def test_resume_and_edit_recompute_only_what_changed(tmp_path, tiny_study, call_
     assert edited.sizes["run"] == 27
 
 
+
+def test_a_torn_record_is_recomputed(tmp_path, tiny_study, call_log):
+    # Records are not fsynced: what a power cut could leave (empty or cut-off files) must read
+    # as absent and be recomputed, never as a result.
+    first = run_study(tiny_study, workers=1, out_dir=tmp_path, model=logged, progress="off")
+    records = sorted((tmp_path / "tiny" / "runs").glob("*.json"))
+    records[0].write_bytes(b"")
+    records[1].write_bytes(records[1].read_bytes()[:40])
+    again = run_study(tiny_study, workers=1, out_dir=tmp_path, model=logged, progress="off")
+    assert len(calls(call_log)) == 18 + 2
+    xr.testing.assert_identical(comparable(first), comparable(again))
+
 def test_a_killed_study_resumes_where_it_stopped(tmp_path, write_study, tiny_study, call_log):
     path = write_study(tiny_study)
     out = tmp_path / "results"
