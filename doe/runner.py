@@ -142,6 +142,14 @@ class RunStore:
         except (OSError, ValueError):
             return None  # absent (or unreadable: recomputed)
 
+    def read_all(self, keys: Iterable[str]) -> dict[str, dict]:
+        """The readable stored records among ``keys``; one directory listing, not a failed
+        open per absent run."""
+        present = ({path.stem for path in self.directory.glob("*.json")}
+                   if self.directory.is_dir() else set())
+        records = {key: self.read(key) for key in dict.fromkeys(keys) if key in present}
+        return {key: record for key, record in records.items() if record is not None}
+
     def write(self, key: str, record: dict) -> None:
         # Compact JSON: json's C encoder serves only indent=None (3.5x faster here).
         atomic_write(self.path(key), json.dumps(record).encode(), durable=False)
@@ -333,7 +341,8 @@ def run_study(
     model = model if custom else _default_model()
     identity = model_identity(model)
     keys = [run_key(run.scene, identity) for run in study.runs]
-    pending = _pending(study.runs, keys, store, retry_failed)
+    records = store.read_all(keys)
+    pending = _pending(study.runs, keys, records, retry_failed)
     meter = Progress(len(keys), len(keys) - len(pending), progress, study.name)
     meter.note(f"{study.name}: {len(keys)} runs, {len(keys) - len(pending)} already stored, "
                f"{len(pending)} to compute ({executor}, {workers} workers) -> {folder}")
@@ -343,21 +352,21 @@ def run_study(
         for run, record in execute(list(pending.values()), model, workers, scheduler):
             record.update(model=identity, scene=run.scene)
             store.write(keys[run.index], record)
+            records[keys[run.index]] = record
             meter.update(record["status"] == "failed")
     finally:
         meter.close()
-    records = [store.read(key) for key in keys]
-    ds = build_dataset(study, records, keys)
+    ds = build_dataset(study, [records[key] for key in keys], keys)
     write_dataset(ds, folder)
     return ds
 
 
-def _pending(runs: Iterable[Run], keys: list[str], store: RunStore, retry_failed: bool
-             ) -> dict[str, Run]:
+def _pending(runs: Iterable[Run], keys: list[str], stored: Mapping[str, dict],
+             retry_failed: bool) -> dict[str, Run]:
     """Runs without a stored record (or with a stored failure, when retrying); one per key."""
     pending: dict[str, Run] = {}
     for run, key in zip(runs, keys, strict=True):
-        record = store.read(key)
+        record = stored.get(key)
         if record is None or (retry_failed and record["status"] == "failed"):
             pending.setdefault(key, run)
     return pending
