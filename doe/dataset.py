@@ -71,27 +71,26 @@ def build_dataset(study: Study, records: Sequence[dict], keys: Sequence[str]) ->
     if runs and runs[0].sweep is not None:
         sweep = np.array([r.sweep for r in runs], dtype=object)
         coords["sweep"] = ("run", sweep, {"long_name": "factor swept at this point"})
-    ds = xr.Dataset(coords=coords)
     ok = status != "failed"
+    data: dict = {}  # gathered first: one Dataset built at once, not one merge per variable
     for name in _metric_names(records):
         values = np.array([r["metrics"].get(name, np.nan) for r in records], dtype=float)
         units, long_name = METRICS.get(name, ("", name))
-        ds[name] = ("run", np.where(ok, values, np.nan), {"units": units, "long_name": long_name})
+        data[name] = ("run", np.where(ok, values, np.nan), {"units": units, "long_name": long_name})
     wall = np.array([r["wall_time_s"] for r in records], dtype=float)
-    ds["wall_time_s"] = ("run", wall, {"units": "s", "long_name": "wall time of the run"})
+    data["wall_time_s"] = ("run", wall, {"units": "s", "long_name": "wall time of the run"})
     timings = [json.dumps(r.get("timings", {}), sort_keys=True) for r in records]
-    ds["timings"] = ("run", np.array(timings, dtype=object), {"long_name": "JSON, seconds"})
+    data["timings"] = ("run", np.array(timings, dtype=object), {"long_name": "JSON, seconds"})
     for name in _histogram_names(records):
-        _add_histogram(ds, name, records, ok)
-    ds.attrs = {
+        _add_histogram(data, coords, name, records, ok)
+    return xr.Dataset(data, coords=coords, attrs={
         "name": study.name,
         "design": json.dumps({"type": study.design, **study.options}),
         "factors": json.dumps(study.spec["factors"]),
         "study": json.dumps(study.spec),
         "provenance": json.dumps(_provenance(study, records)),
         "replicates": study.replicates,
-    }
-    return ds
+    })
 
 
 def _ordered_union(names_per_record: Sequence[Sequence[str]], first: Sequence[str]) -> list[str]:
@@ -107,7 +106,8 @@ def _histogram_names(records: Sequence[dict]) -> list[str]:
     return _ordered_union([list(r.get("histograms", {})) for r in records], [])
 
 
-def _add_histogram(ds: xr.Dataset, name: str, records: Sequence[dict], ok: np.ndarray) -> None:
+def _add_histogram(data: dict, coords: dict, name: str, records: Sequence[dict],
+                   ok: np.ndarray) -> None:
     given = [r["histograms"].get(name) for r in records]
     reference = next(h for h in given if h is not None)
     edges = np.asarray(reference["edges"], dtype=float)
@@ -120,10 +120,10 @@ def _add_histogram(ds: xr.Dataset, name: str, records: Sequence[dict], ok: np.nd
         if h is not None and ok[i]:
             counts[i] = h["counts"]
     units = reference["units"]
-    ds.coords[f"{name}_bin"] = (f"{name}_bin", 0.5 * (edges[1:] + edges[:-1]), {"units": units})
-    ds[name] = (("run", f"{name}_bin"), counts,
-                {"quantity": reference["quantity"], "units": units, "weight": reference["weight"]})
-    ds[f"{name}_edges"] = (f"{name}_edge", edges, {"units": units})
+    coords[f"{name}_bin"] = (f"{name}_bin", 0.5 * (edges[1:] + edges[:-1]), {"units": units})
+    data[name] = (("run", f"{name}_bin"), counts, {"quantity": reference["quantity"],
+                                                   "units": units, "weight": reference["weight"]})
+    data[f"{name}_edges"] = (f"{name}_edge", edges, {"units": units})
 
 
 def _version(package: str) -> str | None:
