@@ -262,14 +262,13 @@ def _verdict(ok: bool) -> str:
 
 def scene_part(repeats: int = 7, shots: int = 250) -> Section:
     """Shots/s per core and particle-steps/s of the reference scene, 2D and 3D."""
+    events = {"events": True}
     scenes = {"reference 2D (Table 1)": {**REFERENCE, "shots": shots},
               "reference 3D (Table 1)": {**REFERENCE_3D, "shots": shots},
-              "reference 2D, events and histograms off":
-                  _with({**REFERENCE, "shots": shots}, outputs={"events": False,
-                                                                "histograms": False}),
-              "reference 3D, events and histograms off":
-                  _with({**REFERENCE_3D, "shots": shots}, outputs={"events": False,
-                                                                   "histograms": False})}
+              "reference 2D, event tables on": _with({**REFERENCE, "shots": shots},
+                                                     outputs=events),
+              "reference 3D, event tables on": _with({**REFERENCE_3D, "shots": shots},
+                                                     outputs=events)}
     got = interleaved(scenes, repeats)
     rows, table = [], []
     for label, s in got.items():
@@ -279,6 +278,7 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
                       f"{s['shot_steps_per_s']:.3g}",
                       f"{s['in_flight']:.0f}", f"{s['spread']:.0%}"])
     best2d = got["reference 2D (Table 1)"]["shots_per_s"]
+    with_events = got["reference 2D, event tables on"]["shots_per_s"]
     body = "\n".join([
         f"Default accuracy (kdk, `solver.tolerance` {DEFAULT_TOLERANCE:g}: a step of "
         f"{load_scene(REFERENCE).step * 1e6:.0f} us in the reference scene, its error "
@@ -290,22 +290,24 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
                 "shot-steps/s (kernel)", "mean shots in flight", "spread (max-min)/median"],
                table),
         "",
-        f"Target 1e5 shots/s per core on the reference scene: {_verdict(best2d >= 1e5)} "
-        f"({best2d:.3g} shots/s, {best2d / SHOTS_PER_S_TARGET:.2f} of the target). "
-        f"'time per scene' is the whole simulate() call; 'kernel' is the time loop alone; "
-        f"'outside the kernel' is the scene check, the flow table (from its cache), the "
-        f"nozzle sampling and the result (the events' pandas tables: compare the rows with "
-        f"events off).",
+        f"Target 1e5 shots/s per core on the reference scene (its defaults: histograms "
+        f"on, per-shot event tables off): {_verdict(best2d >= 1e5)} ({best2d:.3g} shots/s, "
+        f"{best2d / SHOTS_PER_S_TARGET:.2f} of the target); with the event tables "
+        f"(`outputs.events: true`) {with_events:.3g} shots/s, "
+        f"{with_events / SHOTS_PER_S_TARGET:.2f} of it. 'time per scene' is the whole "
+        f"simulate() call; 'kernel' is the time loop alone; 'outside the kernel' is the scene "
+        f"check, the flow table (from its cache), the nozzle sampling and the result (with the "
+        f"events, their pandas tables).",
     ])
     return Section("scene", "Reference scene: shots per second per core", body, rows)
 
 
 def switches_part(repeats: int = 7, shots: int = 250) -> Section:
     """The reference scene with each piece switched off, one shot in flight, the breakdown."""
-    ref = {**REFERENCE, "shots": shots}
+    ref = _with({**REFERENCE, "shots": shots}, outputs={"events": True})  # every output on
     quiet = {"events": False, "histograms": False}
     scenes = {
-        "full (reference 2D)": ref,
+        "full (reference 2D, event tables on)": ref,
         "no shot-shot collisions": _with(ref, physics={"shot_collisions": False}),
         "still air (jet off)": _with(ref, physics={"jet": False}),
         "no drag": _with(ref, physics={"drag": False}),
@@ -321,13 +323,14 @@ def switches_part(repeats: int = 7, shots: int = 250) -> Section:
             _with(ref, physics={"shot_collisions": False, "drag": False}, outputs=quiet),
         # one shot at a time (20 shots/s): the fixed cost of a step
         "1 shot in flight (full physics)": _with({**REFERENCE, "shots": 20},
-                                                 nozzle={"rate_shots_s": 20.0}),
+                                                 nozzle={"rate_shots_s": 20.0},
+                                                 outputs={"events": True}),
         "1 shot in flight, no collisions, no outputs":
             _with({**REFERENCE, "shots": 20}, nozzle={"rate_shots_s": 20.0},
                   physics={"shot_collisions": False}, outputs=quiet),
     }
     got = interleaved(scenes, repeats)
-    full = got["full (reference 2D)"]
+    full = got["full (reference 2D, event tables on)"]
     rows, table = [], []
     for label, s in got.items():
         saving = 1.0 - s["kernel_s"] / full["kernel_s"]
@@ -341,7 +344,7 @@ def switches_part(repeats: int = 7, shots: int = 250) -> Section:
         ("shot-shot contacts (cells, pair times, collisions)",
          ns["no events, no histograms"] - nocoll_quiet),
         ("events and histograms (with collisions)",
-         ns["full (reference 2D)"] - ns["no events, no histograms"]),
+         ns["full (reference 2D, event tables on)"] - ns["no events, no histograms"]),
         ("air velocity lookup (flow table)",
          nocoll_quiet - ns["no collisions, still air, no outputs"]),
         ("drag law (two rates per kick) and exponential update",
@@ -350,7 +353,7 @@ def switches_part(repeats: int = 7, shots: int = 250) -> Section:
         ("the rest: drift, plate contacts, the event heap, leaving, gravity kick",
          ns["no collisions, no drag, no outputs (ballistic)"]),
     ]
-    total_ns = ns["full (reference 2D)"]
+    total_ns = ns["full (reference 2D, event tables on)"]
     one = got["1 shot in flight, no collisions, no outputs"]
     body = "\n".join([
         f"Reference 2D scene ({shots} shots) with one piece off at a time; medians of {repeats} "
@@ -738,7 +741,9 @@ def baseline_part(shots: int = 20, repeats: int = 3, solver_shots: int = 250,
 
     rows, table = [], []
     for dimension in dimensions:
-        ref = {**REFERENCE, "dimension": dimension, "shots": solver_shots}
+        # with the impact table, as the baseline gives each shot's impact
+        ref = _with({**REFERENCE, "dimension": dimension, "shots": solver_shots},
+                    outputs={"events": True})
         nocoll = _with(ref, physics={"shot_collisions": False})
         first = simulate(nocoll).impacts
         first = first[first["first"]].set_index("shot")["vz"]

@@ -278,18 +278,8 @@ def _factor_path(path: Any, field: str) -> str:
     return path
 
 
-# What a study's runs leave out unless the base asks for it: the dataset gathers metrics and
-# histograms, never the per-event tables, whose pandas frames cost about a third of a run.
-STUDY_SCENE_DEFAULTS = {"outputs": {"events": False}}
-
-
 def _normalised_base(base: dict) -> dict:
-    given = copy.deepcopy(base)
-    for section, values in STUDY_SCENE_DEFAULTS.items():
-        if isinstance(given.setdefault(section, {}), Mapping):  # else load_scene says what is wrong
-            for key, value in values.items():
-                given[section].setdefault(key, value)
-    return load_scene(given).source
+    return load_scene(copy.deepcopy(base)).source
 
 
 def _scene_value(source: dict, path: str) -> Any:

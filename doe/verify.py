@@ -232,7 +232,8 @@ def single_shot_convergence(shots: int = 12, steps=SHOT_STEPS_US, integrators=("
     rows = []
     for case in cases:
         base = _merge(SINGLE_SHOT_CASES[case], {"injection": {"initial_states": states.tolist()},
-                                                "physics": {"shot_collisions": False}})
+                                                "physics": {"shot_collisions": False},
+                                                "outputs": {"events": True}})
         refs = _map(_reference_job, [(base, list(s)) for s in states], workers)
         ref_vz = np.array([r["vz"] for r in refs])
         ref_x = np.array([r["x"] for r in refs])
@@ -488,7 +489,8 @@ def table_convergence(sizes=TABLE_SIZES, samples: int = 3000, shots: int = 12,
     for name, extra in FLOW_SCENES.items():
         args = _table_args(extra)
         states = nozzle_states(extra, shots)
-        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()}}),
+        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()},
+                                        "outputs": {"events": True}}),
                            step_us)
         velocities = {}
         for nr, nz in sizes:
@@ -530,7 +532,8 @@ def terms_convergence(terms=TERMS, reference_terms: int = 6000, shots: int = 12,
                             rng.uniform(z_min, z_min + 1.0, samples - samples // 2)])
         ur_ref, uz_ref = jet_velocity(r, z, k, reference_terms)
         states = nozzle_states(extra, shots)
-        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()}}),
+        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()},
+                                        "outputs": {"events": True}}),
                            step_us)
 
         def impact_vz(n, scene=scene):
@@ -1277,7 +1280,8 @@ def check_scene(name: str, entry: Mapping) -> dict:
     full = _merge(scene, {"outputs": {"trajectories": shots, "events": True}})
     result = simulate(full)
     step = result.scene.step * 1e6
-    halved = simulate(_merge(scene, {"solver": {"step_us": step / 2}}))
+    halved = simulate(_merge(scene, {"solver": {"step_us": step / 2},
+                                     "outputs": {"events": True}}))  # standard_errors needs them
     checks = check_invariants(result, halved, entry.get("status", "success"))
     if entry.get("check"):
         try:

@@ -99,7 +99,9 @@ SCHEMA: dict[str, Field] = {
                                doc="series terms of the flow table; default from solver.flow"),
     "outputs.trajectories": Field(0, int, 0, 100000, doc="record the paths of the first N shots"),
     "outputs.trajectory_stride": Field(1, int, 1, 100000, doc="keep every N-th step of a path"),
-    "outputs.events": Field(True, bool, doc="per-impact and per-collision tables"),
+    # off unless asked for: the tables grow with the shots (a 1e6-shot scene's would be
+    # hundreds of MB) and their pandas frames cost a fifth of a reference run
+    "outputs.events": Field(False, bool, doc="per-impact and per-collision tables"),
     "outputs.histograms": Field(True, bool),
     "outputs.bins": Field(40, int, 2, 10000),
     "outputs.velocity_max_m_s": Field(60.0, float, 0, 1000, low_open=True,

@@ -1,5 +1,6 @@
 # The paper's reference scene (Table 1) as a full 3D round jet, with every default written
-# out so a reader sees the whole scene. Run it with:  peen-doe simulate studies/reference3d.yaml
+# out so a reader sees the whole scene, and the outputs Figs. 3-5 need switched on.
+# Run it with:  peen-doe simulate studies/reference3d.yaml
 # (writes results/reference3d/: Figs. 2-5 as PNGs and metrics.json).
 scene:
   dimension: 3            # the full round jet (2: the planar section)
@@ -34,5 +35,5 @@ scene:
     shot_collisions: true
     shot_restitution: 1.0   # shot-shot; 1 is elastic
   outputs:
-    trajectories: 100       # record the paths of the first 100 shots (Fig. 3)
-    events: true            # per-impact and per-collision tables (Figs. 4-5)
+    trajectories: 100       # record the paths of the first 100 shots (Fig. 3); default 0
+    events: true            # per-impact and per-collision tables (Figs. 4-5); default false

@@ -21,11 +21,13 @@ from solver.step import MAX_STEP, TOLERANCE_EXPONENT
 
 D = 1.18e-3
 RHO_P, RHO_F, MU, G = 7850.0, 1.204, 1.81e-5, 9.81
+EVENTS = {"outputs": {"events": True}}  # the per-event tables, off by default
 
 
 def one_shot(state, **scene):
     """A scene of one injected 2D shot, no collisions, with events."""
-    base = {"injection": {"initial_states": [state]}, "physics": {"shot_collisions": False}}
+    base = {"injection": {"initial_states": [state]}, "physics": {"shot_collisions": False},
+            "outputs": {"events": True}}
     for key, value in scene.items():
         base.setdefault(key, {}).update(value) if isinstance(value, dict) else base.update(
             {key: value})
@@ -146,7 +148,7 @@ def test_oblique_collision_conserves_momentum_and_energy_and_keeps_tangential_pa
 def test_head_on_collision_of_two_shots_swaps_their_velocities():
     r = simulate({"injection": {"initial_states": [[-0.01, 0.05, 20.0, 0.0],
                                                    [0.01, 0.05, -20.0, 0.0]]},
-                  "physics": {"drag": False, "gravity": False}})
+                  "physics": {"drag": False, "gravity": False}, **EVENTS})
     c = r.collisions
     assert len(c) == 1
     assert c.x.iloc[0] == pytest.approx(0.0, abs=1e-12)
@@ -172,7 +174,8 @@ def test_no_tunnelling_with_fast_small_shots_and_a_huge_step():
     # 0.5 mm shots at ~100 m/s move 100 diameters per 500 us step
     res = simulate({"shots": 300, "shot": {"diameter_mm": 0.5},
                     "nozzle": {"exit_velocity_m_s": 100.0, "rate_shots_s": 20000},
-                    "solver": {"step_us": 500.0}, "outputs": {"trajectories": 300}})
+                    "solver": {"step_us": 500.0},
+                    "outputs": {"trajectories": 300, "events": True}})
     path = res.trajectories
     assert path.z.min() >= 0.25e-3 * (1 - 1e-12)
     m = res.metrics
@@ -214,7 +217,7 @@ def test_low_restitution_ends_with_resting_shots():
 
 
 def test_same_scene_and_seed_give_identical_results_and_a_new_seed_does_not():
-    a, b = simulate({"seed": 3}), simulate({"seed": 3})
+    a, b = simulate({"seed": 3, **EVENTS}), simulate({"seed": 3, **EVENTS})
     assert a.metrics == b.metrics
     assert a.impacts.equals(b.impacts) and a.collisions.equals(b.collisions)
     c = simulate({"seed": 4})
@@ -222,9 +225,9 @@ def test_same_scene_and_seed_give_identical_results_and_a_new_seed_does_not():
 
 
 def test_results_do_not_depend_on_chunk_size(monkeypatch):
-    whole = simulate({"shots": 120, "seed": 9})
+    whole = simulate({"shots": 120, "seed": 9, **EVENTS})
     monkeypatch.setattr(simulation, "CHUNK_SHOTS", 7)
-    chunked = simulate({"shots": 120, "seed": 9})
+    chunked = simulate({"shots": 120, "seed": 9, **EVENTS})
     assert chunked.metrics == whole.metrics
     assert chunked.impacts.equals(whole.impacts)
 
@@ -235,7 +238,7 @@ def test_testing_every_pair_and_the_cell_grid_find_the_same_collisions(monkeypat
     # bulk's velocity bounds, fast shots searching further): in a dense jet, with hundreds of
     # collisions and shots scattered by them, they must find the same contacts at the same times
     scene = {"dimension": dimension, "shots": 200, "nozzle": {"mass_flow_kg_min": 50.0},
-             "plate": {"restitution": 0.1}}
+             "plate": {"restitution": 0.1}, **EVENTS}
     monkeypatch.setitem(simulation.ALL_PAIRS_MAX, dimension, 10**9)
     every_pair = simulate(scene)
     monkeypatch.setitem(simulation.ALL_PAIRS_MAX, dimension, 0)
@@ -252,7 +255,7 @@ def test_testing_every_pair_and_the_cell_grid_find_the_same_collisions(monkeypat
 
 @pytest.mark.parametrize("dimension", [2, 3])
 def test_both_dimensions_run_and_every_shot_is_accounted_for(dimension):
-    res = simulate({"dimension": dimension, "shots": 100})
+    res = simulate({"dimension": dimension, "shots": 100, **EVENTS})
     m = res.metrics
     assert res.status == "success"
     assert m["shots"] == 100
@@ -267,6 +270,10 @@ def test_switched_off_outputs_are_absent():
     res = simulate({"shots": 20, "outputs": {"events": False, "histograms": False}})
     assert res.impacts is None and res.collisions is None and res.histograms == {}
     assert res.metrics["plate_impacts"] > 0
+    # the per-event tables grow with the shots: a scene has them only when it asks
+    default = simulate({"shots": 20})
+    assert default.impacts is None and default.trajectories is None and default.histograms
+    assert default.metrics == simulate({"shots": 20, **EVENTS}).metrics
 
 
 @pytest.mark.parametrize("scene, key", [

@@ -77,7 +77,8 @@ def test_default_series_terms_are_converged_and_the_plain_sum_is_not():
 
 def test_replicate_spread_falls_as_one_over_root_shots_and_matches_the_run_errors():
     seeds = range(16)
-    runs = {n: [simulate({"shots": n, "seed": s}) for s in seeds] for n in (50, 800)}
+    events = {"outputs": {"events": True}}  # standard_errors needs the impact table
+    runs = {n: [simulate({"shots": n, "seed": s, **events}) for s in seeds] for n in (50, 800)}
     sd = {n: np.std([r.metrics["energy_per_shot_J"] for r in rs], ddof=1)
           for n, rs in runs.items()}
     # expected ratio sqrt(16) = 4; with 16 replicates each sd is uncertain by ~18 %, so the ratio
@@ -131,7 +132,7 @@ def test_formerly_failing_scenes_pass_every_invariant(name):
 
 
 def test_the_checkers_catch_each_violation():
-    scene = {"shots": 40, "outputs": {"trajectories": 40}}
+    scene = {"shots": 40, "outputs": {"trajectories": 40, "events": True}}
     result = simulate(scene)
     assert not [k for k, (ok, _) in verify.check_invariants(result).items() if not ok]
     d = result.scene.shot_diameter
