@@ -560,7 +560,7 @@ def bench_study(runs_per_level: int = 10, shots: int = 250) -> dict:
             "design": {"type": "full_factorial"}, "replicates": runs_per_level, "seed": 1}
 
 
-def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100), shots: int = 250,
+def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100, 400), shots: int = 250,
                workers: Sequence[int] = (1, 2), capacity_seconds: float = 5.0) -> Section:
     """Wall time of run_study on 1 and 2 workers, interleaved, and of its runs' phase alone,
     for studies of 4 x size runs of the reference scene.
@@ -974,7 +974,7 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Sec
                                 point_timeout=30.0, out_dir=out_dir)
         return scaling_part(repeats=rep or 3, out_dir=out_dir)
     if part == "study":
-        return study_part(rep or (1 if quick else 3), sizes=(10,) if quick else (10, 100))
+        return study_part(rep or (1 if quick else 3), sizes=(10,) if quick else (10, 100, 400))
     if part == "warmup":
         return warmup_part(rep or (1 if quick else 3))
     if part == "baseline":
