@@ -79,10 +79,16 @@ def _with(scene: Mapping, **sections: Mapping) -> dict:
 # --------------------------------------------------------------------------------------------
 
 
+def _iqr(values: Sequence[float]) -> float:
+    q1, _, q3 = statistics.quantiles(values, n=4) if len(values) > 1 else (0.0, 0.0, 0.0)
+    return q3 - q1
+
+
 def interleaved(scenes: Mapping[str, Mapping], repeats: int = 5) -> dict[str, dict]:
     """Time simulate() on each scene, after one warm-up call each, interleaving the repeats.
 
-    Returns per label: medians of the total and kernel wall times, the spread of the totals,
+    Returns per label: medians of the total and kernel wall times, the spread of the totals
+    (interquartile range over the median: a shared machine's outliers do not set it),
     the metrics of the last run and the derived rates (per core: one process, one thread).
     """
     for scene in scenes.values():
@@ -105,7 +111,7 @@ def interleaved(scenes: Mapping[str, Mapping], repeats: int = 5) -> dict[str, di
         out[label] = {
             "seconds": total,
             "kernel_s": kernel,
-            "spread": (max(totals[label]) - min(totals[label])) / total,
+            "spread": _iqr(totals[label]) / total,
             "shots": m["shots"],
             "steps": m["steps"],
             "shot_steps": m["shot_steps"],
@@ -260,7 +266,7 @@ def _verdict(ok: bool) -> str:
     return "**met**" if ok else "**not met**"
 
 
-def scene_part(repeats: int = 7, shots: int = 250) -> Section:
+def scene_part(repeats: int = 41, shots: int = 250) -> Section:
     """Shots/s per core and particle-steps/s of the reference scene, 2D and 3D."""
     events = {"events": True}
     scenes = {"reference 2D (Table 1)": {**REFERENCE, "shots": shots},
@@ -287,7 +293,7 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
         "",
         _table(["scene", "shots", "time per scene", "of it kernel", "outside the kernel",
                 "shots/s per core",
-                "shot-steps/s (kernel)", "mean shots in flight", "spread (max-min)/median"],
+                "shot-steps/s (kernel)", "mean shots in flight", "spread (IQR/median)"],
                table),
         "",
         f"Target 1e5 shots/s per core on the reference scene (its defaults: histograms "
@@ -302,7 +308,7 @@ def scene_part(repeats: int = 7, shots: int = 250) -> Section:
     return Section("scene", "Reference scene: shots per second per core", body, rows)
 
 
-def switches_part(repeats: int = 7, shots: int = 250) -> Section:
+def switches_part(repeats: int = 41, shots: int = 250) -> Section:
     """The reference scene with each piece switched off, one shot in flight, the breakdown."""
     ref = _with({**REFERENCE, "shots": shots}, outputs={"events": True})  # every output on
     quiet = {"events": False, "histograms": False}
@@ -362,7 +368,7 @@ def switches_part(repeats: int = 7, shots: int = 250) -> Section:
         "cost per shot-step). 'per step' is kernel time over steps taken.",
         "",
         _table(["scene", "time per scene", "kernel", "kernel saving", "shot-steps",
-                "ns per shot-step", "us per step", "spread"], table),
+                "ns per shot-step", "us per step", "spread (IQR/median)"], table),
         "",
         "Where a shot-step's time goes in the full reference scene (differences of the "
         "per-shot-step costs above; differences of noisy medians, so small entries can come out "
@@ -965,9 +971,9 @@ def _environment() -> str:
 def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Section:
     rep = repeats
     if part == "scene":
-        return scene_part(rep or (3 if quick else 7))
+        return scene_part(rep or (3 if quick else 41))  # a few ms a run: many runs per median
     if part == "switches":
-        return switches_part(rep or (3 if quick else 7))
+        return switches_part(rep or (3 if quick else 41))
     if part == "scaling":
         if quick:
             return scaling_part(targets=(1e2, 1e3, 1e4), repeats=rep or 1, dimensions=(3,),
