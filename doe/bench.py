@@ -149,6 +149,19 @@ def _python_child(task: str, payload: Mapping, timeout: float | None) -> tuple[l
     return rows, finished
 
 
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory, MB. On Linux VmHWM, the peak of this program's own
+    memory: ru_maxrss carries over the forked parent's size across exec, so a child of a large
+    bench process would report the parent's size and hide any growth below it."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def _child(task: str, payload_json: str) -> None:
     """Entry point of the measurement subprocesses (one JSON line per measurement)."""
     payload = json.loads(payload_json)
@@ -175,15 +188,14 @@ def _child(task: str, payload_json: str) -> None:
                           "plate_impacts": m["plate_impacts"]}), flush=True)
     elif task == "memory":
         simulate(payload["warm"])
-        rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        rss_before = _peak_rss_mb()
         start = time.perf_counter()
         result = simulate(payload["scene"])
         total = time.perf_counter() - start
         m = result.metrics
         print(json.dumps({"total_s": total, "kernel_s": result.timings["kernel"],
-                          "rss_before_mb": rss_before / 1024.0,
-                          "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                          / 1024.0, "shots": m["shots"], "steps": m["steps"],
+                          "rss_before_mb": rss_before, "peak_rss_mb": _peak_rss_mb(),
+                          "shots": m["shots"], "steps": m["steps"],
                           "shot_steps": m["shot_steps"], "status": result.status,
                           "shot_collisions": m["shot_collisions"],
                           "energy_to_plate_J": m["energy_to_plate_J"]}), flush=True)
@@ -874,8 +886,8 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         "Table 1 in 3D (5 kg/min of 1.18 mm shot, about 12,400 shots/s from the nozzle), "
         "histograms on, per-shot events off unless marked; each scene in a fresh process after "
         "a warm-up run; wall time of simulate() and the process's peak resident memory "
-        "(getrusage ru_maxrss), before the scene (after import and warm-up) and at the end. "
-        "Medians of the runs in the last column.",
+        "(VmHWM on Linux, else getrusage ru_maxrss), before the scene (after import and "
+        "warm-up) and at the end. Medians of the runs in the last column.",
         "",
         _table(["shots", "events", "time per scene", "shots/s", "peak RSS before the scene",
                 "peak RSS after", "runs"], table),
