@@ -24,10 +24,12 @@ import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import xarray as xr
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from doe.dataset import atomic_write, build_dataset, write_dataset
@@ -155,17 +157,28 @@ class RunStore:
         atomic_write(self.path(key), json.dumps(record).encode(), durable=False)
 
 
-# Executors: each takes the pending runs and yields (run, record) as runs finish.
+# Executors: each takes the pending runs and yields (run, record) as runs finish, and, given a
+# side task (a picklable callable returning a note or None: the base scene's figures), runs it
+# too and yields (None, its note). The process pool hands it to a worker before the runs, so it
+# overlaps them instead of delaying them (one worker draws while the other runs).
+SideTask = Callable[[], str | None]
 
 
-def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | None) -> Iterator:
+def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
+            side_task: SideTask | None = None) -> Iterator:
+    if side_task is not None:
+        yield None, side_task()
     for run in runs:
         yield run, execute_run(model, run.scene)
 
 
-def _ignore_sigint() -> None:
+def _init_worker() -> None:
     # Ctrl-C reaches the whole process group; the parent alone handles it and stops the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # One BLAS thread (the flow table's products): OpenBLAS's idle threads spin, and each
+    # worker's took the other's core, so Table 2 ran slower on 2 workers than on 1. (Dask's
+    # nanny starts its workers with OPENBLAS_NUM_THREADS=1 already.)
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def _execute_batch(model: Callable, scenes: list[Mapping]) -> list[dict]:
@@ -183,15 +196,20 @@ def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
     return [runs[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None
-                  ) -> Iterator:
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
+                  side_task: SideTask | None = None) -> Iterator:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker)
     finished = False
     try:
-        futures = {pool.submit(_execute_batch, model, [run.scene for run in batch]): batch
-                   for batch in _batches(runs, workers)}
+        futures = {} if side_task is None else {pool.submit(side_task): None}  # first in line
+        futures.update({pool.submit(_execute_batch, model, [run.scene for run in batch]): batch
+                        for batch in _batches(runs, workers)})
         for future in as_completed(futures):
-            yield from zip(futures[future], future.result(), strict=True)
+            batch = futures[future]
+            if batch is None:
+                yield None, future.result()
+            else:
+                yield from zip(batch, future.result(), strict=True)
         finished = True
     finally:
         if not finished:
@@ -202,7 +220,8 @@ def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str
         pool.shutdown(wait=finished, cancel_futures=True)
 
 
-def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None) -> Iterator:
+def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
+          side_task: SideTask | None = None) -> Iterator:
     try:
         from distributed import Client, LocalCluster
         from distributed import as_completed as dask_completed
@@ -217,6 +236,8 @@ def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None)
     try:
         futures = {client.submit(execute_run, model, run.scene, pure=False): run
                    for run in runs}
+        if side_task is not None:  # here: a cluster's workers need not share our disk
+            yield None, side_task()
         for future in dask_completed(futures):
             yield futures[future], future.result()
     finally:
@@ -346,10 +367,13 @@ def run_study(
     meter = Progress(len(keys), len(keys) - len(pending), progress, study.name)
     meter.note(f"{study.name}: {len(keys)} runs, {len(keys) - len(pending)} already stored, "
                f"{len(pending)} to compute ({executor}, {workers} workers) -> {folder}")
-    if not custom:
-        write_base_figures(study, folder / "base", meter.note)
+    figures = None if custom else partial(write_base_figures, study, folder / "base")
     try:
-        for run, record in execute(list(pending.values()), model, workers, scheduler):
+        for run, record in execute(list(pending.values()), model, workers, scheduler, figures):
+            if run is None:  # the figures' outcome
+                if record:
+                    meter.note(record)
+                continue
             record.update(model=identity, scene=run.scene)
             store.write(keys[run.index], record)
             records[keys[run.index]] = record
@@ -372,19 +396,20 @@ def _pending(runs: Iterable[Run], keys: list[str], stored: Mapping[str, dict],
     return pending
 
 
-def write_base_figures(study: Study, directory: Path, note: Callable[[str], None] = print
-                       ) -> None:
-    """The paper's Figs. 2-5 for the study's base scene, once per base scene; never fails.
+def write_base_figures(study: Study, directory: Path) -> str | None:
+    """The paper's Figs. 2-5 for the study's base scene, once per base scene; never fails: it
+    returns why it skipped them, or None.
 
-    Run before the workers start: on a cold JIT cache this process compiles the solver once,
-    and the workers inherit it (fork) or load it from the cache, instead of each compiling it.
+    run_study hands it to the executor as its side task: about 2 s of matplotlib, on a scene
+    that records trajectories and events (a kernel of its own, which the runs do not share),
+    so drawing it beside the runs costs them nothing on 2 workers.
     """
     scene = study.base_scene(BASE_OUTPUTS)
     key = run_key(scene, "solver.figures.write_scene_figures")
     stamp = directory / "scene.json"
     try:
         if json.loads(stamp.read_text()).get("key") == key:
-            return
+            return None
     except (OSError, ValueError):
         pass
     try:
@@ -396,7 +421,8 @@ def write_base_figures(study: Study, directory: Path, note: Callable[[str], None
         figures.write_scene_figures(result, directory)
         atomic_write(stamp, json.dumps({"key": key, "scene": scene}, indent=1).encode())
     except Exception as error:  # figures are a bonus: the study itself must go on
-        note(f"base scene figures skipped: {type(error).__name__}: {error}")
+        return f"base scene figures skipped: {type(error).__name__}: {error}"
+    return None
 
 
 def summary(ds: xr.Dataset, wall_time_s: float | None = None, folder: Path | None = None) -> str:

@@ -240,6 +240,27 @@ def test_real_solver_tiny_study(tmp_path, tiny_study):
     assert list((tmp_path / "tiny" / "base").glob("*.png"))  # the base scene's figures
     again = run_study(tiny_study, workers=1, out_dir=tmp_path / "again", progress="off")
     xr.testing.assert_identical(comparable(ds), comparable(again))
+    # drawn by a pool worker (2 workers) and in this process (1), the same four figures
+    names = {p.name for p in (tmp_path / "tiny" / "base").glob("*.png")}
+    assert names == {p.name for p in (tmp_path / "again" / "tiny" / "base").glob("*.png")}
+    assert len(names) == 4
+
+
+def _no_figures(result, directory):
+    raise RuntimeError("no display")
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_failed_base_figures_are_noted_and_the_study_goes_on(tmp_path, tiny_study, monkeypatch,
+                                                               capsys, workers):
+    from solver import figures
+
+    monkeypatch.setattr(figures, "write_scene_figures", _no_figures)  # the forked workers too
+    tiny_study["replicates"] = 1
+    ds = run_study(tiny_study, workers=workers, out_dir=tmp_path, progress="lines")
+    assert set(ds["status"].values) <= {"success", "max_time"}
+    assert "base scene figures skipped: RuntimeError: no display" in capsys.readouterr().err
+    assert not (tmp_path / "tiny" / "base" / "scene.json").exists()  # drawn next time
 
 
 def test_stored_runs_are_reused_only_by_the_same_solver(tmp_path, tiny_study, monkeypatch):
