@@ -578,23 +578,35 @@ def bench_study(runs_per_level: int = 10, shots: int = 250) -> dict:
             "design": {"type": "full_factorial"}, "replicates": runs_per_level, "seed": 1}
 
 
-def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100, 400), shots: int = 250,
-               workers: Sequence[int] = (1, 2), capacity_seconds: float = 5.0) -> Section:
-    """Wall time of run_study on 1 and 2 workers, interleaved, and of its runs' phase alone,
-    for studies of 4 x size runs of the reference scene.
+TABLE2_STUDY = Path(__file__).resolve().parent.parent / "studies" / "table2.yaml"
 
-    ``model=simulate`` is passed explicitly: run_study then skips the base scene's figures (it
-    writes them only for the default model), which would otherwise be timed too. Workers are
-    forked from this process, which has run the scene already, so they start compiled.
+
+def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100, 400), shots: int = 250,
+               workers: Sequence[int] = (1, 2), capacity_seconds: float = 5.0,
+               table2: bool = True) -> Section:
+    """Wall time of run_study on 1 and 2 workers, interleaved, and of its runs' phase alone:
+    studies of 4 x size runs of the reference scene, and the main job, studies/table2.yaml.
+
+    The reference studies pass ``model=simulate``: run_study then skips the base scene's
+    figures (it draws them only for the default model). table2.yaml runs as `peen-doe run`
+    runs it, figures included. Workers are forked from this process, which has run the scenes
+    (and drawn the figures) once already, so they start compiled.
     """
     from doe import runner
     from doe.study import load_study
 
+    cases = [(f"reference scene, {4 * size} runs", load_study(bench_study(size, shots)),
+              simulate) for size in sizes]
+    if table2 and TABLE2_STUDY.is_file():
+        cases.append(("studies/table2.yaml (its figures too)", load_study(TABLE2_STUDY), None))
     rows, table, notes = [], [], []
     capacity = parallel_capacity(capacity_seconds) if capacity_seconds > 0 else None
-    for size in sizes:
-        study = load_study(bench_study(size, shots))
+    for label, study, model in cases:
         simulate(study.runs[0].scene)  # warm this process: the forked workers inherit it
+        if model is None:
+            with tempfile.TemporaryDirectory() as tmp:
+                runner.write_base_figures(study, Path(tmp))
+        phase_model = model or runner._default_model()
         walls = {w: [] for w in workers}
         phases = {w: [] for w in workers}
         run_times = []
@@ -602,39 +614,40 @@ def study_part(repeats: int = 3, sizes: Sequence[int] = (10, 100, 400), shots: i
             for w in workers:
                 with tempfile.TemporaryDirectory() as tmp:
                     start = time.perf_counter()
-                    ds = runner.run_study(study, workers=w, out_dir=tmp, model=simulate,
+                    ds = runner.run_study(study, workers=w, out_dir=tmp, model=model,
                                           progress="off")
                     walls[w].append(time.perf_counter() - start)
                 run_times.extend(float(v) for v in ds["wall_time_s"].values)
                 execute = runner._serial if w == 1 else runner._process_pool
                 start = time.perf_counter()
-                for _run, _record in execute(list(study.runs), simulate, w, None):
+                for _run, _record in execute(list(study.runs), phase_model, w, None):
                     pass
                 phases[w].append(time.perf_counter() - start)
         n = len(study.runs)
         for w in workers:
             wall, phase = statistics.median(walls[w]), statistics.median(phases[w])
-            rows.append({"runs": n, "workers": w, "wall_s": wall, "runs_phase_s": phase,
-                         "runs_per_s": n / wall, "wall_all": walls[w], "phase_all": phases[w],
-                         "median_run_s": statistics.median(run_times)})
-            table.append([n, w, f"{wall:.2f} s", f"{n / wall:.1f}", f"{phase:.2f} s",
+            rows.append({"study": label, "runs": n, "workers": w, "wall_s": wall,
+                         "runs_phase_s": phase, "runs_per_s": n / wall, "wall_all": walls[w],
+                         "phase_all": phases[w], "median_run_s": statistics.median(run_times)})
+            table.append([label, n, w, f"{wall:.2f} s", f"{n / wall:.1f}", f"{phase:.2f} s",
                           f"{n / phase:.1f}", _ms(statistics.median(run_times))])
         if 1 in workers and 2 in workers:
             ratio = statistics.median(walls[1]) / statistics.median(walls[2])
             ratio_phase = statistics.median(phases[1]) / statistics.median(phases[2])
-            rows.append({"runs": n, "workers": "ratio", "wall_ratio": ratio,
+            rows.append({"study": label, "runs": n, "workers": "ratio", "wall_ratio": ratio,
                          "phase_ratio": ratio_phase})
-            notes.append(f"- {n} runs: {ratio:.2f}x for the whole study, {ratio_phase:.2f}x "
+            notes.append(f"- {label}: {ratio:.2f}x for the whole study, {ratio_phase:.2f}x "
                          f"for the runs phase (aim >= {STUDY_RATIO_TARGET}x: "
                          f"{_verdict(ratio >= STUDY_RATIO_TARGET)})")
     body_lines = [
-        "`doe.run_study` on studies of the reference scene (restitution 0.4 to 0.7, replicated), "
-        "fresh output folder each time, base-scene figures skipped; 'runs phase' is the "
-        "runner's executor alone (no run store, no dataset). Medians of "
-        f"{repeats} interleaved repeats.",
+        "`doe.run_study` on studies of the reference scene (restitution 0.4 to 0.7, replicated; "
+        "base-scene figures skipped) and on studies/table2.yaml (25 design points, its base "
+        "figures drawn by a worker beside the runs), fresh output folder each time; 'runs "
+        "phase' is the runner's executor alone (no run store, no dataset, no figures). Medians "
+        f"of {repeats} interleaved repeats.",
         "",
-        _table(["runs", "workers", "wall time", "runs/s", "runs phase", "runs/s (runs phase)",
-                "median time of one run"], table),
+        _table(["study", "runs", "workers", "wall time", "runs/s", "runs phase",
+                "runs/s (runs phase)", "median time of one run"], table),
     ]
     if capacity is not None:
         rows.append({"workers": "capacity", **capacity})
@@ -992,7 +1005,8 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Sec
                                 point_timeout=30.0, out_dir=out_dir)
         return scaling_part(repeats=rep or 3, out_dir=out_dir)
     if part == "study":
-        return study_part(rep or (1 if quick else 3), sizes=(10,) if quick else (10, 100, 400))
+        return study_part(rep or (1 if quick else 3), sizes=(10,) if quick else (10, 100, 400),
+                          table2=not quick)
     if part == "warmup":
         return warmup_part(rep or (1 if quick else 3))
     if part == "baseline":

@@ -32,7 +32,7 @@ def test_scaling_study_large_sobol_and_summary(tmp_path):
     assert [(r["target"], r["collisions"]) for r in scaling.rows] == [(10, False), (10, True)]
     assert all(r["in_flight"] > 0 for r in scaling.rows)
     assert (tmp_path / "scaling.png").exists()
-    study = bench.study_part(repeats=1, sizes=(1,), shots=3, capacity_seconds=0.2)
+    study = bench.study_part(repeats=1, sizes=(1,), shots=3, capacity_seconds=0.2, table2=False)
     assert [r["workers"] for r in study.rows] == [1, 2, "ratio", "capacity"]
     large = bench.large_part(shots=(20, 40), repeats=1)
     assert [(r["shots"], r["events"]) for r in large.rows] == [(20, False), (40, False),
