@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import multiprocessing
 import signal
 import sys
 import time
@@ -172,13 +173,11 @@ def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | Non
         yield run, execute_run(model, run.scene)
 
 
-def _init_worker() -> None:
+def _init_worker(limit_blas: bool) -> None:
     # Ctrl-C reaches the whole process group; the parent alone handles it and stops the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # One BLAS thread (the flow table's products): OpenBLAS's idle threads spin, and each
-    # worker's took the other's core, so Table 2 ran slower on 2 workers than on 1. (Dask's
-    # nanny starts its workers with OPENBLAS_NUM_THREADS=1 already.)
-    threadpool_limits(limits=1, user_api="blas")
+    if limit_blas:  # a worker that was not forked from the limited parent (see _process_pool)
+        threadpool_limits(limits=1, user_api="blas")
 
 
 def _execute_batch(model: Callable, scenes: list[Mapping]) -> list[dict]:
@@ -198,26 +197,34 @@ def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
 
 def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
                   side_task: SideTask | None = None) -> Iterator:
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker)
-    finished = False
-    try:
-        futures = {} if side_task is None else {pool.submit(side_task): None}  # first in line
-        futures.update({pool.submit(_execute_batch, model, [run.scene for run in batch]): batch
-                        for batch in _batches(runs, workers)})
-        for future in as_completed(futures):
-            batch = futures[future]
-            if batch is None:
-                yield None, future.result()
-            else:
-                yield from zip(batch, future.result(), strict=True)
-        finished = True
-    finally:
-        if not finished:
-            # Python 3.14 has pool.terminate_workers(); before it, end the workers directly so
-            # an interrupted study stops now rather than after the runs in flight.
-            for process in list(getattr(pool, "_processes", {}).values()):
-                process.terminate()
-        pool.shutdown(wait=finished, cancel_futures=True)
+    # One BLAS thread per worker (the flow table's products): OpenBLAS's idle threads spin,
+    # and each worker's took the other's core, so Table 2 ran slower on 2 workers than on 1.
+    # Set here, forked workers inherit it; set in each one instead, it cost each 70 ms. (Dask's
+    # nanny starts its workers with OPENBLAS_NUM_THREADS=1 already.)
+    context = multiprocessing.get_context()
+    with threadpool_limits(limits=1, user_api="blas"):
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                   initializer=_init_worker,
+                                   initargs=(context.get_start_method() != "fork",))
+        finished = False
+        try:
+            futures = {} if side_task is None else {pool.submit(side_task): None}  # first
+            futures.update({pool.submit(_execute_batch, model, [run.scene for run in batch]):
+                            batch for batch in _batches(runs, workers)})
+            for future in as_completed(futures):
+                batch = futures[future]
+                if batch is None:
+                    yield None, future.result()
+                else:
+                    yield from zip(batch, future.result(), strict=True)
+            finished = True
+        finally:
+            if not finished:
+                # Python 3.14 has pool.terminate_workers(); before it, end the workers directly
+                # so an interrupted study stops now rather than after the runs in flight.
+                for process in list(getattr(pool, "_processes", {}).values()):
+                    process.terminate()
+            pool.shutdown(wait=finished, cancel_futures=True)
 
 
 def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
