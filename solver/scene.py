@@ -99,8 +99,8 @@ SCHEMA: dict[str, Field] = {
                                doc="series terms of the flow table; default from solver.flow"),
     "outputs.trajectories": Field(0, int, 0, 100000, doc="record the paths of the first N shots"),
     "outputs.trajectory_stride": Field(1, int, 1, 100000, doc="keep every N-th step of a path"),
-    # off unless asked for: the tables grow with the shots (a 1e6-shot scene's would be
-    # hundreds of MB) and their pandas frames cost a fifth of a reference run
+    # off unless asked for: the tables grow with the shots (29 MB more at 1e5 shots in 3D,
+    # so about 300 MB at 1e6), and their pandas frames cost a sixth of a reference run
     "outputs.events": Field(False, bool, doc="per-impact and per-collision tables"),
     "outputs.histograms": Field(True, bool),
     "outputs.bins": Field(40, int, 2, 10000),
