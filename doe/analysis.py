@@ -145,8 +145,12 @@ def _is_orthogonal(table: pd.DataFrame, factors: list[str]) -> bool:
         counts = table[f].value_counts()
         if counts.nunique() != 1 or len(counts) < 2:
             return False
+    codes = {f: pd.factorize(table[f])[0] for f in factors}
     for a, b in itertools.combinations(factors, 2):
-        cross = pd.crosstab(table[a], table[b]).to_numpy()
+        # the cross-tabulation of a and b, counted with numpy: pd.crosstab took a fifth of a
+        # report (ten pairs, for every metric)
+        na, nb = codes[a].max() + 1, codes[b].max() + 1
+        cross = np.bincount(codes[a] * nb + codes[b], minlength=na * nb).reshape(na, nb)
         expected = np.outer(cross.sum(axis=1), cross.sum(axis=0)) / n
         if not np.allclose(cross, expected):
             return False
