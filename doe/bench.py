@@ -64,6 +64,7 @@ LARGE_SHOTS = (10_000, 100_000, 1_000_000)
 LARGE_TARGET_S = 120.0
 SOBOL_TARGET_S = 600.0
 STUDY_RATIO_TARGET = 1.8
+INTERLEAVED_REPEATS = 41  # runs per median of the scene and switches parts: a run is a few ms
 
 
 def _with(scene: Mapping, **sections: Mapping) -> dict:
@@ -278,7 +279,7 @@ def _verdict(ok: bool) -> str:
     return "**met**" if ok else "**not met**"
 
 
-def scene_part(repeats: int = 41, shots: int = 250) -> Section:
+def scene_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
     """Shots/s per core and particle-steps/s of the reference scene, 2D and 3D."""
     events = {"events": True}
     scenes = {"reference 2D (Table 1)": {**REFERENCE, "shots": shots},
@@ -320,7 +321,7 @@ def scene_part(repeats: int = 41, shots: int = 250) -> Section:
     return Section("scene", "Reference scene: shots per second per core", body, rows)
 
 
-def switches_part(repeats: int = 41, shots: int = 250) -> Section:
+def switches_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
     """The reference scene with each piece switched off, one shot in flight, the breakdown."""
     ref = _with({**REFERENCE, "shots": shots}, outputs={"events": True})  # every output on
     quiet = {"events": False, "histograms": False}
@@ -996,9 +997,9 @@ def _environment() -> str:
 def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Section:
     rep = repeats
     if part == "scene":
-        return scene_part(rep or (3 if quick else 41))  # a few ms a run: many runs per median
+        return scene_part(rep or (3 if quick else INTERLEAVED_REPEATS))
     if part == "switches":
-        return switches_part(rep or (3 if quick else 41))
+        return switches_part(rep or (3 if quick else INTERLEAVED_REPEATS))
     if part == "scaling":
         if quick:
             return scaling_part(targets=(1e2, 1e3, 1e4), repeats=rep or 1, dimensions=(3,),

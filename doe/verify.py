@@ -77,6 +77,13 @@ def _with_step(scene: Mapping, step_us: float, collisions: bool = False,
                           "physics": {"shot_collisions": collisions}})
 
 
+def _injected(scene: Mapping, states: np.ndarray) -> dict:
+    """The scene with these shots injected at t = 0 instead of the nozzle's, and its impact
+    table on: the checks compare each shot's first impact."""
+    return _merge(scene, {"injection": {"initial_states": states.tolist()},
+                          "outputs": {"events": True}})
+
+
 def _timed(scene: Mapping, repeats: int) -> float:
     """Median wall time of simulate(scene) after one warm-up run."""
     simulate(scene)
@@ -231,9 +238,8 @@ def single_shot_convergence(shots: int = 12, steps=SHOT_STEPS_US, integrators=("
     mass = load_scene({}).shot_mass
     rows = []
     for case in cases:
-        base = _merge(SINGLE_SHOT_CASES[case], {"injection": {"initial_states": states.tolist()},
-                                                "physics": {"shot_collisions": False},
-                                                "outputs": {"events": True}})
+        base = _merge(_injected(SINGLE_SHOT_CASES[case], states),
+                      {"physics": {"shot_collisions": False}})
         refs = _map(_reference_job, [(base, list(s)) for s in states], workers)
         ref_vz = np.array([r["vz"] for r in refs])
         ref_x = np.array([r["x"] for r in refs])
@@ -489,9 +495,7 @@ def table_convergence(sizes=TABLE_SIZES, samples: int = 3000, shots: int = 12,
     for name, extra in FLOW_SCENES.items():
         args = _table_args(extra)
         states = nozzle_states(extra, shots)
-        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()},
-                                        "outputs": {"events": True}}),
-                           step_us)
+        scene = _with_step(_injected(extra, states), step_us)
         velocities = {}
         for nr, nz in sizes:
             with flow_table_resolution(nr, nz):
@@ -532,9 +536,7 @@ def terms_convergence(terms=TERMS, reference_terms: int = 6000, shots: int = 12,
                             rng.uniform(z_min, z_min + 1.0, samples - samples // 2)])
         ur_ref, uz_ref = jet_velocity(r, z, k, reference_terms)
         states = nozzle_states(extra, shots)
-        scene = _with_step(_merge(extra, {"injection": {"initial_states": states.tolist()},
-                                        "outputs": {"events": True}}),
-                           step_us)
+        scene = _with_step(_injected(extra, states), step_us)
 
         def impact_vz(n, scene=scene):
             res = simulate(_merge(scene, {"solver": {"flow_terms": n}}))
