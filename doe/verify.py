@@ -340,8 +340,7 @@ def corner_step_errors(corners: Mapping[str, Mapping] = STEP_CORNERS,
     rows = []
     for name, extra in corners.items():
         scene = _merge(TABLE2_RATE, extra)
-        table = _corners_table({name: scene}, (2,), [({"step_us": s}, {"step_us": s})
-                                                     for s in steps], 250, 1,
+        table = _corners_table({name: scene}, (2,), _fixed_steps(steps), 250, 1,
                                REFERENCE_STEP_US, 0)
         spread = {}
         values = [simulate(_merge(scene, {"seed": 100 + k})).metrics for k in range(replicates)]
@@ -407,6 +406,11 @@ def _corner_job(args) -> list[dict]:
     return rows
 
 
+def _fixed_steps(steps) -> list[tuple[dict, dict]]:
+    """_corner_job's settings for fixed steps: each labelled by its own value."""
+    return [({"step_us": step}, {"step_us": step}) for step in steps]
+
+
 def _corners_table(corners, dimensions, settings, shots, workers, reference_step_us,
                    repeats) -> pd.DataFrame:
     corners = table2_corners() if corners is None else corners
@@ -438,8 +442,8 @@ def drag_time_sweep(corners: Mapping[str, Mapping] | None = None, dimensions=(2,
     from solver.scene import load_scene
     from solver.step import drag_time
 
-    settings = [({"step_us": step}, {"step_us": step}) for step in steps]
-    table = _corners_table(corners, dimensions, settings, shots, workers, reference_step_us, 0)
+    table = _corners_table(corners, dimensions, _fixed_steps(steps), shots, workers,
+                           reference_step_us, 0)
     corners = table2_corners() if corners is None else corners
     tau = {}
     for name, extra in corners.items():
@@ -796,9 +800,7 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
            f"takes h = {STEP_PER_DRAG_TIME:g} tau at the default tolerance; every corner and "
            "step: `drag_time_sweep.csv`, the plot `drag_time_sweep.png`.", ""]
 
-    # the default step: solver.tolerance at all 32 corners
-    corners = ({k: v for k, v in table2_corners().items() if k in BINDING_CORNERS} if quick
-               else None)
+    # the default step: solver.tolerance at all 32 corners (or the binding ones, as above)
     tolerance = tolerance_check(corners, dimensions=(2,) if quick else (2, 3),
                                 tolerances=(DEFAULT_TOLERANCE,) if quick else TOLERANCES,
                                 shots=60 if quick else 250, workers=workers)
