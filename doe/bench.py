@@ -23,7 +23,6 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
 
 from __future__ import annotations
 
-import datetime
 import json
 import math
 import os
@@ -978,20 +977,13 @@ def sobol_part(N: int = 256, shots: int = 250, workers: int = 2, executor: str =
 
 
 def _environment() -> str:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, check=False).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "solver"], capture_output=True,
-                               text=True, check=False).stdout.strip()
-    except OSError:
-        commit, dirty = "?", ""
-    load = "/".join(f"{v:.2f}" for v in os.getloadavg())
     import numba
 
-    return (f"{datetime.datetime.now().isoformat(timespec='seconds')}, commit {commit or '?'}"
-            f"{' with uncommitted solver/ changes' if dirty else ''}, {os.cpu_count()} cores, "
-            f"load average {load} (1/5/15 min) at the start, Python "
-            f"{platform.python_version()}, numba {numba.__version__}")
+    from doe.dataset import measured_stamp
+
+    load = "/".join(f"{v:.2f}" for v in os.getloadavg())
+    return (f"{measured_stamp()}, {os.cpu_count()} cores, load average {load} (1/5/15 min) at "
+            f"the start, Python {platform.python_version()}, numba {numba.__version__}")
 
 
 def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Section:

@@ -143,14 +143,31 @@ def _git(*args: str) -> str | None:
     return done.stdout.strip()
 
 
-def _provenance(study: Study, records: Sequence[dict]) -> dict:
+def git_state() -> tuple[str | None, bool | None]:
+    """(commit, dirty) of this checkout: the full hash of HEAD and whether tracked files differ
+    from it; (None, None) outside a git checkout."""
     commit = _git("rev-parse", "HEAD")
     dirty = _git("status", "--porcelain", "--untracked-files=no") if commit else None
+    return commit, None if dirty is None else bool(dirty)
+
+
+def measured_stamp() -> str:
+    """When and from which code a figure was measured, for the files bench and verify write:
+    ``2026-12-16 09:30 UTC, commit 3b86d77`` (``with uncommitted changes`` when tracked files
+    differ from it)."""
+    commit, dirty = git_state()
+    when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    code = f"commit {commit[:7]}" if commit else "no git commit (not a git checkout)"
+    return f"{when}, {code}{' with uncommitted changes' if dirty else ''}"
+
+
+def _provenance(study: Study, records: Sequence[dict]) -> dict:
+    commit, dirty = git_state()
     return {
         "package": "peen-doe",
         "version": _version("peen-doe"),
         "git_commit": commit,
-        "git_dirty": None if dirty is None else bool(dirty),
+        "git_dirty": dirty,
         "study_file": study.path,
         "study_sha256": study.sha256,
         "study_seed": study.seed,

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from doe.dataset import measured_stamp
 from solver import simulate
 from solver.scene import with_paths
 from solver.step import DEFAULT_TOLERANCE, STEP_PER_DRAG_TIME
@@ -705,7 +706,9 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
     """Every convergence curve: csv + png per knob, and ``convergence.md`` (returned) with the
     orders and the defaults' error and cost. ``quick``: fewer points (for tests)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    md = ["# Error against run time (`peen-doe verify convergence`)", ""]
+    md = ["# Error against run time (`peen-doe verify convergence`)", "",
+          f"_Measured {measured_stamp()}, by `peen-doe verify convergence"
+          f"{' --quick' if quick else ''} --repeats {repeats} --workers {workers}`._", ""]
 
     # time integration, single shots against solve_ivp
     shots = 4 if quick else 12
@@ -1324,6 +1327,8 @@ def write_stability(out_dir: Path, workers: int = 2, names=None) -> Path:
     table.to_csv(out_dir / "stability.csv", index=False)
     passed = int(table.passed.sum())
     md = ["# Stability matrix (`peen-doe verify stability`)", "",
+          f"_Measured {measured_stamp()}"
+          f"{'' if names is None else ', on a subset of the matrix'}._", "",
           f"{passed} of {len(table)} scenes pass every invariant.", "", "Invariants:", ""]
     md += [f"- `{k}`: {v}" for k, v in INVARIANTS.items()]
     md += ["", _markdown(table, ".2f"), ""]
