@@ -1,6 +1,6 @@
 """The study dataset: every run's record gathered into one xarray Dataset (study.nc, runs.csv).
 
-Layout (see notes/contracts.md): a ``run`` dimension; the design point, replicate, factor values,
+Layout: a ``run`` dimension; the design point, replicate, factor values,
 seed, status and message as coordinates on it; every scalar metric and ``wall_time_s`` as
 variables; each histogram as ``(run, <name>_bin)`` with its bin centres and ``<name>_edges``;
 structured attributes (design, factors, study, provenance) as JSON strings, so netCDF3 (the scipy

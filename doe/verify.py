@@ -7,7 +7,7 @@ Convergence curves, each against an independent or much finer reference:
 
 * time integration, single shots: the shots of the reference scene's nozzle injected one by one
   (collisions off) against :func:`reference_impact`, an independent ``solve_ivp`` integration
-  (DOP853, rtol 1e-10) of physics.md's equations with the flow summed from the series (not the
+  (DOP853, rtol 1e-10) of PHYSICS.md's equations with the flow summed from the series (not the
   table), in still air and through the jet, for each integrator; the observed orders are
   least-squares slopes;
 * time integration, full scene: the reference scene against a 2.5 us kdk run (shot-shot
@@ -53,7 +53,7 @@ HEADLINE = ("first_impact_velocity_m_s", "energy_to_plate_J", "impact_spread_mm"
 EXPECTED_ORDER = {"kdk": 2, "euler": 1}
 REFERENCE_RTOL = 1e-10
 
-# physics.md's constants, restated here so that the reference does not import the solver's
+# PHYSICS.md's constants, restated here so that the reference does not import the solver's
 RHO_AIR, MU_AIR, GRAVITY = 1.204, 1.81e-5, 9.81
 
 
@@ -134,11 +134,11 @@ def flow_table_resolution(nr: int, nz: int) -> Iterator[None]:
 
 
 # --------------------------------------------------------------------------------------------
-# the independent reference: physics.md's equations by solve_ivp
+# the independent reference: PHYSICS.md's equations by solve_ivp
 # --------------------------------------------------------------------------------------------
 
 def perry_green_cd(re: float) -> float:
-    """C_d(Re) as physics.md prints it: the references' own copy, independent of solver.drag."""
+    """C_d(Re) as solver/PHYSICS.md gives it: the references' own copy, not solver.drag's."""
     if re < 0.1:
         return 24.0 / re
     if re < 1000.0:
@@ -149,7 +149,7 @@ def perry_green_cd(re: float) -> float:
 def reference_impact(scene: Mapping, state, rtol: float = REFERENCE_RTOL) -> dict:
     """First plate contact of one 2D shot [x, z, vx, vz] (SI) by ``solve_ivp`` (DOP853).
 
-    Eq. (2) of physics.md with its added mass, buoyancy and Perry-Green drag; the air from the
+    Eq. (2) of solver/PHYSICS.md with added mass, buoyancy and Perry-Green drag; the air from the
     Gaussian impinging jet's series (``solver.flow.jet_velocity``, converged to 1e-12 W_c), not
     the solver's table, or still air when ``physics.jet`` is false. Returns t, x, vx, vz at
     z = d/2 (the event is located to rtol).
@@ -951,7 +951,7 @@ def _force_free_cluster(dimension: int, count: int = 48, seed: int = 5) -> dict:
 
 
 def _terminal_velocity(d: float, rho_p: float = 7850.0) -> float:
-    """Speed at which drag balances weight minus buoyancy (physics.md's law), by a root find."""
+    """Speed at which drag balances weight minus buoyancy (PHYSICS.md's law), by a root find."""
     from scipy.optimize import brentq
 
     ratio = RHO_AIR / rho_p

@@ -1,4 +1,4 @@
-"""Drag law, gravity and added mass of a shot in air (paper eqs. 1-2, physics.md "Shot motion").
+"""Drag law, gravity and added mass of a shot in air (paper eqs. 1-2; PHYSICS.md, "Shot motion").
 
 Scalar numba functions: the kernel calls them per shot per step.
 """

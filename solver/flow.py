@@ -1,8 +1,8 @@
 """Air velocity of the Gaussian impinging jet, and the table the shot kernel interpolates.
 
-The model is physics.md, section "Air: the Gaussian impinging jet" (the paper's eqs. 3-7 with
-their slips corrected). Lengths are in nozzle radii R (r from the jet axis, z above the plate),
-velocities in units of the centreline exit velocity W_c.
+The model is PHYSICS.md (beside this file), "The air: a Gaussian impinging jet" (the paper's
+eqs. 3-7 with their slips corrected). Lengths are in nozzle radii R (r from the jet axis, z
+above the plate), velocities in units of the centreline exit velocity W_c.
 
 Two things make the series usable next to the plate, where the shot centres are:
 
@@ -219,7 +219,7 @@ def _laguerre_columns(x, terms, pmat, qmat):
 
 
 def _coefficients(terms: int, taper: float) -> np.ndarray:
-    """w_n a_n, n = 1..terms, with a_n = (-1)^n / n (physics.md)."""
+    """w_n a_n, n = 1..terms, with a_n = (-1)^n / n (PHYSICS.md)."""
     n = np.arange(1, terms + 1, dtype=np.float64)
     return summation_weights(terms, taper) * np.where(n % 2 == 1, -1.0, 1.0) / n
 

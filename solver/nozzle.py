@@ -1,4 +1,4 @@
-"""Shots leaving the nozzle: the paper's four assumptions and the emission rate (physics.md).
+"""Shots leaving the nozzle: the paper's four assumptions and the emission rate (PHYSICS.md).
 
 Numpy, seeded from the scene. Each random quantity has its own child stream of the scene seed, so
 sampling the shots in chunks of any size gives the same shots as sampling them all at once.

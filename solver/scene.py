@@ -50,7 +50,7 @@ class Field:
         return f"{kind} in {left}{lo}, {hi}{right}"
 
 
-# Flat schema: dotted path -> Field. Defaults are Table 1 of the paper and physics.md.
+# Flat schema: dotted path -> Field. Defaults are Table 1 of the paper (PHYSICS.md).
 SCHEMA: dict[str, Field] = {
     "dimension": Field(2, int, choices=(2, 3), doc="2: the paper's planar section; 3: full jet"),
     "shots": Field(250, int, 1, 1e9, doc="shots emitted by the nozzle"),

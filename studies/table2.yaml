@@ -8,7 +8,7 @@ study:
     dimension: 2
     shots: 250            # the paper's shots per run
     nozzle:
-      # The paper holds the emission rate fixed (physics.md, "Emission"): the reference scene's
+      # The paper holds the emission rate fixed (solver/PHYSICS.md): the reference scene's
       # 2D rate, n_dot = mass_flow / m_shot * 4 d / (pi D) with Table 1's 5 kg/min, d = 1.18 mm,
       # D = 9.5 mm, 7850 kg/m3: 12340 shots/s x 0.1582 = 1951.5 shots/s.
       # studies/table2_massflow.yaml holds the mass flow fixed instead.

@@ -1,6 +1,6 @@
 # Table 2's design at a fixed mass flow (Table 1's 5 kg/min) rather than the paper's fixed
 # emission rate: the shots per second then follow the shot and nozzle diameters, as on a machine
-# (physics.md, "Emission"). Same factors, design, replicates and seed as studies/table2.yaml.
+# (solver/PHYSICS.md). Same factors, design, replicates and seed as studies/table2.yaml.
 study:
   name: table2_massflow
   base:
