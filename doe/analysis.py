@@ -50,6 +50,13 @@ class NotApplicable(ValueError):
     """This analysis does not apply to this study's design or data; the message says why."""
 
 
+def _require_design(ds: xr.Dataset, kind: str, analysis: str) -> None:
+    """Indices that only a ``kind`` design's sample defines (a sobol or morris study)."""
+    if design_type(ds) != kind:
+        raise NotApplicable(f"{analysis} need a {kind!r} design; this study's design is "
+                            f"{design_type(ds)!r} (run a study with `design: {{type: {kind}}}`)")
+
+
 # ---------------------------------------------------------------------------------------------
 # What the Dataset says about itself
 
@@ -586,6 +593,7 @@ def sobol_indices(
     samples). Base samples with a failed run are dropped whole (``n_base`` says how many remain);
     ``n_base`` as an argument analyses only the first n base samples (for convergence).
     """
+    _require_design(ds, "sobol", "Sobol indices")
     problem = salib_problem(ds)
     d = problem["num_vars"]
     frames = []
@@ -645,6 +653,7 @@ def sobol_convergence(
     Sobol sequences are balanced at powers of two, so prefixes of 2^k base samples are themselves
     proper Sobol designs.
     """
+    _require_design(ds, "sobol", "Sobol indices")
     problem = salib_problem(ds)
     n_points = int(ds["point"].max()) + 1
     step = (2 if _second_order(ds, n_points) else 1) * problem["num_vars"] + 2
@@ -678,6 +687,7 @@ def morris_indices(
     averaged per point. Elementary effects are per unit of the normalised factor range, so mu* is
     in the metric's units and reads as "the change across the factor's range".
     """
+    _require_design(ds, "morris", "Morris indices")
     problem = salib_problem(ds)
     names = problem["names"]
     X = runs(ds, []).groupby("point")[names].first().to_numpy(float)

@@ -1,14 +1,53 @@
 """The ``peen-doe`` command. Each subcommand is one ``_add_<name>(subparsers)`` function that
-registers its parser and a thin handler (parse, call, print); list it in ``SUBCOMMANDS``."""
+registers its parser and a thin handler (parse, call, print); list it in ``SUBCOMMANDS``.
+
+Bad input of any kind (a command line, a file, a field) is one line on stderr, ``error: ...``,
+and exit status 2: the loaders raise :class:`solver.inputs.InputError` and ``main`` prints it.
+The project's warnings (likely unit slips) are one line each, ``warning: ...``, as they come.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import importlib
 import sys
 import time
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import NoReturn
+
+from solver.inputs import InputError, InputWarning
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad command line is one line like every other error (no usage block)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
+def _folder(text: str) -> Path:
+    """An output folder: it may not exist yet, but it must not be (or sit in) a file."""
+    path = Path(text)
+    for ancestor in (path, *path.parents):
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise argparse.ArgumentTypeError(f"{str(ancestor)!r} is a file, not a folder")
+            break
+    return path
 
 
 def _load_model(spec: str) -> Callable:
@@ -28,13 +67,13 @@ def _add_run(subparsers: argparse._SubParsersAction) -> None:
         description="Run every run of a study file not stored yet; a killed or edited study "
                     "resumes where it stopped when the same command runs again.")
     parser.add_argument("study", type=Path, help="the study YAML file")
-    parser.add_argument("--workers", type=int, default=2,
+    parser.add_argument("--workers", type=_positive_int, default=2,
                         help="worker processes (1: in this process); default 2")
     parser.add_argument("--executor", choices=("process", "dask", "dask-local"),
                         default="process", help="process pool (default), a Dask cluster at "
                         "--scheduler, or a local Dask cluster of --workers workers")
     parser.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786")
-    parser.add_argument("--out", type=Path, default=Path("results"),
+    parser.add_argument("--out", type=_folder, default=Path("results"),
                         help="results folder (default: results); the study goes in <out>/<name>")
     parser.add_argument("--no-report", action="store_true", help="skip the report at the end")
     parser.add_argument("--retry-failed", action="store_true",
@@ -48,14 +87,10 @@ def _add_run(subparsers: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from doe.runner import run_study, summary
-    from doe.study import StudyError, load_study
+    from doe.study import load_study
 
     start = time.perf_counter()
-    try:
-        study = load_study(args.study)
-    except StudyError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    study = load_study(args.study)
     folder = args.out / study.name
     try:
         ds = run_study(study, workers=args.workers, executor=args.executor,
@@ -92,11 +127,7 @@ def _add_report(subparsers: argparse._SubParsersAction) -> None:
 def _report(args: argparse.Namespace) -> int:
     from doe.report import write_report
 
-    try:
-        path = write_report(args.study_dir)
-    except FileNotFoundError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    path = write_report(args.study_dir)
     print(f"report: {path} (figures in {path.parent / 'figures'})")
     return 0
 
@@ -107,7 +138,7 @@ def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
         description="Simulate one scene file and write air_velocity.png, trajectories.png, "
                     "collisions.png, plate_impacts.png and metrics.json to <out>/<scene stem>/.")
     parser.add_argument("scene", type=Path, help="the scene YAML file (a 'scene:' section)")
-    parser.add_argument("--out", type=Path, default=Path("results"),
+    parser.add_argument("--out", type=_folder, default=Path("results"),
                         help="results folder (default: results); files go in <out>/<stem>")
     parser.set_defaults(handler=_simulate)
 
@@ -115,16 +146,14 @@ def _add_simulate(subparsers: argparse._SubParsersAction) -> None:
 def _simulate(args: argparse.Namespace) -> int:
     import json
 
-    from solver import simulate
+    from solver import load_scene, simulate
     from solver.figures import write_scene_figures
-    from solver.scene import SceneError
 
-    try:
-        result = simulate(args.scene)
-    except SceneError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    print(result.summary())
+    scene = load_scene(args.scene)  # its warnings print now, before the run
+    result = simulate(scene)
+    shown = set(scene.warnings)
+    print(dataclasses.replace(result, warnings=[w for w in result.warnings if w not in shown])
+          .summary())
     folder = args.out / args.scene.stem
     figures = write_scene_figures(result, folder)
     metrics = {"status": result.status, "message": result.message, "metrics": result.metrics,
@@ -149,8 +178,9 @@ def _add_bench(subparsers: argparse._SubParsersAction) -> None:
                         help=f"run only this part (repeatable): {', '.join(PARTS)}")
     parser.add_argument("--quick", action="store_true",
                         help="fewer repeats and smaller sizes (a smoke run, not for the README)")
-    parser.add_argument("--repeats", type=int, help="runs per median (default: per part)")
-    parser.add_argument("--out", type=Path, default=Path("results") / "bench",
+    parser.add_argument("--repeats", type=_positive_int,
+                        help="runs per median (default: per part)")
+    parser.add_argument("--out", type=_folder, default=Path("results") / "bench",
                         help="output folder (default: results/bench)")
     parser.set_defaults(handler=_bench)
 
@@ -158,9 +188,6 @@ def _add_bench(subparsers: argparse._SubParsersAction) -> None:
 def _bench(args: argparse.Namespace) -> int:
     from doe.bench import run_bench
 
-    if args.repeats is not None and args.repeats < 1:
-        print("error: --repeats must be >= 1", file=sys.stderr)
-        return 2
     path = run_bench(args.only, args.out, quick=args.quick, repeats=args.repeats)
     print(f"written: {path} (and one .md/.csv per part beside it)")
     return 0
@@ -176,9 +203,10 @@ def _add_verify(subparsers: argparse._SubParsersAction) -> None:
                     "plots and convergence.md. stability: Table 2's corners and extreme scenes, "
                     "each pass/fail with the invariant that failed, in stability.md.")
     parser.add_argument("what", choices=["convergence", "stability"])
-    parser.add_argument("--out", type=Path, default=Path("results") / "verify")
-    parser.add_argument("--repeats", type=int, default=5, help="runs per median (default 5)")
-    parser.add_argument("--workers", type=int, default=2,
+    parser.add_argument("--out", type=_folder, default=Path("results") / "verify")
+    parser.add_argument("--repeats", type=_positive_int, default=5,
+                        help="runs per median (default 5)")
+    parser.add_argument("--workers", type=_positive_int, default=2,
                         help="processes for the references, the study and the matrix (default 2)")
     parser.add_argument("--quick", action="store_true",
                         help="fewer points (convergence) or the CI subset (stability)")
@@ -212,7 +240,7 @@ SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="peen-doe", description="Peen-forming shot jet: scenes, studies and reports.")
     subparsers = parser.add_subparsers(dest="command", required=True)
     for add in SUBCOMMANDS:
@@ -220,9 +248,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _warnings_as_lines() -> Iterator[None]:
+    """The project's warnings as ``warning: <message>`` on stderr, each at once (not Python's
+    two-line form naming a source line); others as Python shows them."""
+    with warnings.catch_warnings():
+        show = warnings.showwarning
+
+        def one_line(message: Warning | str, category: type[Warning], filename: str,
+                     lineno: int, file: object = None, line: str | None = None) -> None:
+            if issubclass(category, InputWarning):
+                print(f"warning: {message}", file=sys.stderr, flush=True)
+            else:
+                show(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = one_line
+        yield
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.handler(args)
+    with _warnings_as_lines():
+        try:
+            return args.handler(args)
+        except InputError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
 
 
 if __name__ == "__main__":

@@ -25,10 +25,19 @@ import pandas as pd
 import xarray as xr
 
 from doe.study import Study
+from solver.inputs import InputError
 from solver.result import METRICS
 
 NETCDF_ENGINE = "scipy"  # netCDF3: no extra dependency; int64 is stored as int32 (seeds fit)
 DEPENDENCIES = ("numpy", "numba", "scipy", "xarray", "SALib", "pydoe")
+# what load and the analysis need of a study.nc: without them, an older layout (or not ours)
+LAYOUT_COORDS = ("point", "replicate", "seed", "status")
+LAYOUT_ATTRS = ("name", "design", "factors", "replicates")
+
+
+class DatasetError(InputError, FileNotFoundError):
+    """No study dataset where one was asked for (absent, not netCDF, an older layout); a
+    FileNotFoundError too, as before it had its own class."""
 
 
 def atomic_write(path: Path, data: bytes, durable: bool = True) -> None:
@@ -190,14 +199,30 @@ def write_dataset(ds: xr.Dataset, folder: Path | str) -> Path:
 
 
 def load(path: Path | str) -> xr.Dataset:
-    """The study dataset of ``results/<name>`` (or of the .nc file itself), in memory."""
+    """The study dataset of ``results/<name>`` (or of the .nc file itself), in memory.
+
+    Raises :class:`DatasetError`, saying what to run, for anything but a study dataset."""
     path = Path(path)
     if path.is_dir():
         path = path / "study.nc"
     if not path.is_file():
-        raise FileNotFoundError(f"no study dataset at {str(path)!r}; run `peen-doe run` first")
-    with xr.open_dataset(path, engine=NETCDF_ENGINE) as ds:
-        ds = ds.load()
+        raise DatasetError(f"{path}: no study dataset here; run `peen-doe run` first (it "
+                           "writes results/<name>/study.nc)")
+    if path.suffix in (".yaml", ".yml"):
+        raise DatasetError(f"{path}: is a study file, not its results: run it with "
+                           f"`peen-doe run {path}`, then give its folder (results/<name>)")
+    try:
+        with xr.open_dataset(path, engine=NETCDF_ENGINE) as ds:
+            ds = ds.load()
+    except (OSError, ValueError, TypeError) as error:  # what xarray and scipy raise for it
+        raise DatasetError(f"{path}: not a study dataset (the netCDF3 file `peen-doe run` "
+                           f"writes): {' '.join(str(error).split())[:120]}") from None
+    missing = [n for n in LAYOUT_COORDS if n not in ds.coords]
+    missing += [f"attribute {n}" for n in LAYOUT_ATTRS if n not in ds.attrs]
+    if missing:
+        shown = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
+        raise DatasetError(f"{path}: an older (or foreign) layout, without {shown}; run its "
+                           "study again with `peen-doe run` to rewrite it")
     # netCDF3 has no int64: restore the in-memory types the contract promises.
     for name in ("point", "replicate", "seed"):
         ds.coords[name] = ds[name].astype(np.int64)

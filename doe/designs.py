@@ -17,6 +17,8 @@ import pydoe
 from SALib.sample import morris as salib_morris
 from SALib.sample import sobol as salib_sobol
 
+from solver.inputs import closest, did_you_mean
+
 
 class DesignError(ValueError):
     """A design that cannot take the factors or options given; ``field`` names the culprit."""
@@ -231,13 +233,15 @@ def build_design(
 ) -> Design:
     """The design's points for these factors; ``DesignError`` names a bad option or factor."""
     if design not in DESIGNS:
-        raise DesignError("type", f"unknown design {design!r}; one of {', '.join(DESIGNS)}")
+        hint = did_you_mean(closest(str(design), DESIGNS))
+        raise DesignError("type", f"unknown design {design!r}{hint} (one of {', '.join(DESIGNS)})")
     options = dict(options or {})
     allowed = design_options(design)
     for name in options:
         if name not in allowed:
             known = ", ".join(allowed) or "none"
-            raise DesignError(name, f"unknown option of design {design!r} (options: {known})")
+            hint = did_you_mean(closest(str(name), allowed))
+            raise DesignError(name, f"unknown option of design {design!r}{hint} (options: {known})")
     for name, default in allowed.items():
         if default is inspect.Parameter.empty and name not in options:
             raise DesignError(name, f"design {design!r} needs option {name!r}")

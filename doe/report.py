@@ -38,6 +38,8 @@ def write_report(study_dir: str | Path, ds: xr.Dataset | None = None) -> Path:
     """Write ``study_dir/report.html`` and ``study_dir/figures/*.png``; return the HTML's path."""
     study_dir = Path(study_dir)
     ds = load_study(study_dir) if ds is None else ds
+    if study_dir.is_file():  # given the study.nc itself: the report goes beside it
+        study_dir = study_dir.parent
     figures = study_dir / FIGURE_DIR
     figures.mkdir(parents=True, exist_ok=True)
     sns.set_theme(style="whitegrid", context="paper")

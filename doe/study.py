@@ -9,26 +9,38 @@ rejects, an unknown factor path or a design that cannot take the factors fails u
 from __future__ import annotations
 
 import copy
-import difflib
 import hashlib
 import json
 import math
 import re
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from doe.designs import SAMPLING, DesignError, FactorSpace, build_design
+from solver.inputs import InputError, closest, did_you_mean, read_yaml
 from solver.result import HISTOGRAMS, METRICS
-from solver.scene import SCHEMA, SceneError, load_scene, with_paths
+from solver.scene import (
+    SCHEMA,
+    STUDY_ONLY_KEYS,
+    SceneError,
+    SceneWarning,
+    load_scene,
+    unknown_key_hint,
+    with_paths,
+)
 
 
-class StudyError(ValueError):
-    """A study that cannot run; the message starts with the field at fault."""
+class StudyError(InputError):
+    """A study that cannot run; the message starts with the file (if any), then the field."""
+
+
+EXAMPLE = "studies/table2.yaml"  # the study file error messages point at
+SCENE_TOP_KEYS = frozenset(path.split(".")[0] for path in SCHEMA)
 
 
 STUDY_KEYS = ("name", "base", "factors", "design", "replicates", "seed")
@@ -78,6 +90,7 @@ class Study:
     sha256: str  # of the study file's bytes (of the normalised spec for a mapping)
     path: str | None  # the study file, if any
     runs: tuple[Run, ...]
+    warnings: tuple[str, ...] = ()  # likely unit slips, each warned once at load
 
     @property
     def paths(self) -> dict[str, str]:
@@ -130,8 +143,24 @@ def units_of(path: str) -> str:
 
 
 def load_study(study: Mapping | str | Path) -> Study:
-    """Read and check a study (YAML path or mapping) and build all its runs' scenes."""
-    raw, sha256, path = _read(study)
+    """Read and check a study (YAML path or mapping) and build all its runs' scenes.
+
+    A scene value that looks like a unit slip (solver.scene.PLAUSIBLE) is a SceneWarning, once
+    per field and value however many runs share it, before any run; ``Study.warnings`` lists
+    them. Errors from a file start with the file's name."""
+    where = None if isinstance(study, Mapping) else str(study)
+    try:
+        loaded = _load(*_read(study))
+    except StudyError as error:
+        if where is None or str(error).startswith(where):
+            raise
+        raise StudyError(f"{where}: {error}") from None
+    for message in loaded.warnings:
+        warnings.warn(f"{where}: {message}" if where else message, SceneWarning, stacklevel=2)
+    return loaded
+
+
+def _load(raw: dict, sha256: str | None, path: str | None) -> Study:
     _check_keys(raw, STUDY_KEYS, "study")
     name = _name(raw.get("name", Path(path).stem if path else None))
     base = raw.get("base") or {}
@@ -141,9 +170,11 @@ def load_study(study: Mapping | str | Path) -> Study:
     if "seed" in base:
         raise StudyError("study.base.seed: each run's seed comes from study.seed; remove it")
     try:
-        base_source = _normalised_base(base)
+        base_scene = load_scene(copy.deepcopy(base), warn=False)
     except SceneError as error:
         raise StudyError(f"study.base: {error}") from None
+    base_source = base_scene.source
+    notes = {f"study.base: {message}": None for message in base_scene.warnings}
     design_spec = raw.get("design", {"type": "orthogonal_array"})
     if not isinstance(design_spec, Mapping) or "type" not in design_spec:
         raise StudyError("study.design: must be a mapping with a 'type' (e.g. orthogonal_array)")
@@ -153,7 +184,7 @@ def load_study(study: Mapping | str | Path) -> Study:
     seed = _integer(raw.get("seed", 0), "study.seed", low=0)
     factors = _factors(raw.get("factors"), design)
     for factor in factors:
-        _check_factor_values(factor, base_source)
+        notes.update(dict.fromkeys(_check_factor_values(factor, base_source, base_scene.warnings)))
     spaces = [_space(f, base_source) for f in factors]
     try:
         points = build_design(design, spaces, seed, options)
@@ -167,7 +198,7 @@ def load_study(study: Mapping | str | Path) -> Study:
                 "design": dict(design_spec), "replicates": replicates, "seed": seed}
         sha256 = hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
     return Study(name, base, tuple(factors), design, options, replicates, seed, sha256, path,
-                 tuple(runs))
+                 tuple(runs), tuple(notes))
 
 
 def _read(study: Mapping | str | Path) -> tuple[dict, str | None, str | None]:
@@ -175,27 +206,33 @@ def _read(study: Mapping | str | Path) -> tuple[dict, str | None, str | None]:
         data = study
         sha256 = path = None
     else:
-        file = Path(study)
-        if not file.is_file():
-            raise StudyError(f"study file {str(file)!r} does not exist")
-        content = file.read_bytes()
-        try:
-            data = yaml.safe_load(content) or {}
-        except yaml.YAMLError as error:
-            raise StudyError(f"study file {str(file)!r} is not valid YAML: {error}") from None
-        sha256, path = hashlib.sha256(content).hexdigest(), str(file)
+        data = read_yaml(study, "study", EXAMPLE, StudyError)
+        path = str(study)
+        sha256 = hashlib.sha256(Path(study).read_bytes()).hexdigest()
+    where = path or "study"
+    if isinstance(data, Mapping) and "study" not in data and _is_scene(data):
+        if path is None:
+            raise StudyError("study: this is a scene (it has a scene's keys): use solver.simulate")
+        raise StudyError(f"{path}: is a scene file, not a study: use `peen-doe simulate {path}`")
     if isinstance(data, Mapping) and "study" in data:
         data = data["study"]
     if not isinstance(data, Mapping):
-        raise StudyError("study: must be a mapping (a 'study:' section)")
+        raise StudyError(f"{where}: must hold a mapping with a 'study:' section (see {EXAMPLE}), "
+                         f"got a {type(data).__name__}")
     return dict(data), sha256, path
+
+
+def _is_scene(data: Mapping) -> bool:
+    """A scene file's mapping: a 'scene:' section, or scene keys and none of a study's own."""
+    keys = set(map(str, data))
+    return "scene" in keys or (bool(keys & (SCENE_TOP_KEYS - {"seed"}))
+                               and not keys & STUDY_ONLY_KEYS)
 
 
 def _check_keys(mapping: Mapping, allowed: tuple[str, ...], field: str) -> None:
     for key in mapping:
         if key not in allowed:
-            close = difflib.get_close_matches(str(key), allowed, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else f" (keys: {', '.join(allowed)})"
+            hint = did_you_mean(closest(str(key), allowed)) or f" (keys: {', '.join(allowed)})"
             raise StudyError(f"{field}.{key}: unknown key{hint}")
 
 
@@ -266,9 +303,7 @@ def _factor(name: str, entry: Any, design: str) -> Factor:
 
 def _factor_path(path: Any, field: str) -> str:
     if not isinstance(path, str) or path not in SCHEMA:
-        close = difflib.get_close_matches(str(path), list(SCHEMA), n=3, cutoff=0.5)
-        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
-        raise StudyError(f"{field}: unknown scene key {path!r}{hint}")
+        raise StudyError(f"{field}: unknown scene key {path!r}{unknown_key_hint(str(path))}")
     if path == "seed":
         raise StudyError(f"{field}: the seed is set per run from study.seed, not a factor")
     if SCHEMA[path].kind not in (int, float) or SCHEMA[path].choices is not None:
@@ -279,7 +314,7 @@ def _factor_path(path: Any, field: str) -> str:
 
 
 def _normalised_base(base: dict) -> dict:
-    return load_scene(copy.deepcopy(base)).source
+    return load_scene(copy.deepcopy(base), warn=False).source
 
 
 def _scene_value(source: dict, path: str) -> Any:
@@ -289,14 +324,21 @@ def _scene_value(source: dict, path: str) -> Any:
     return node
 
 
-def _check_factor_values(factor: Factor, base: dict) -> None:
-    """Each level (and bound) alone on the base scene must be a scene the solver accepts."""
+def _check_factor_values(factor: Factor, base: dict, base_notes: tuple[str, ...]) -> list[str]:
+    """Each level (and bound) alone on the base scene must be a scene the solver accepts; the
+    likely unit slips it adds to the base scene's, each naming its level. Every run's scene is
+    the base with one such value per factor, and each slip concerns one key, so these are all
+    the study's slips."""
+    notes = []
     for kind, values in (("levels", factor.levels), ("bounds", factor.bounds)):
         for i, value in enumerate(values or ()):
+            field = f"study.factors.{factor.name}.{kind}[{i}]"
             try:
-                load_scene(with_paths(base, {factor.path: value}))
+                scene = load_scene(with_paths(base, {factor.path: value}), warn=False)
             except SceneError as error:
-                raise StudyError(f"study.factors.{factor.name}.{kind}[{i}]: {error}") from None
+                raise StudyError(f"{field}: {error}") from None
+            notes += [f"{field}: {m}" for m in scene.warnings if m not in base_notes]
+    return notes
 
 
 def _space(factor: Factor, base: dict) -> FactorSpace:
@@ -329,7 +371,7 @@ def _runs(
                       for f, v in zip(factors, row, strict=True)}
         scene = with_paths(base, {f.path: assignment[f.name] for f in factors})
         try:
-            scene = load_scene(scene).source
+            scene = load_scene(scene, warn=False).source
         except SceneError as error:
             shown = ", ".join(f"{k}={v:g}" for k, v in assignment.items())
             raise StudyError(f"study.design: point {point} ({shown}): {error}") from None

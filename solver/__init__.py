@@ -31,7 +31,8 @@ def drop_stale_machine_code(here: Path) -> str:
 SOURCE_HASH = drop_stale_machine_code(Path(__file__).parent)[:16]
 
 from solver.result import SimulationResult  # noqa: E402
-from solver.scene import Scene, SceneError, load_scene  # noqa: E402
+from solver.scene import Scene, SceneError, SceneWarning, load_scene  # noqa: E402
 from solver.simulation import simulate  # noqa: E402
 
-__all__ = ["simulate", "load_scene", "Scene", "SceneError", "SimulationResult", "SOURCE_HASH"]
+__all__ = ["simulate", "load_scene", "Scene", "SceneError", "SceneWarning", "SimulationResult",
+           "SOURCE_HASH"]

@@ -8,21 +8,27 @@ mapping before any work starts and returns a frozen :class:`Scene`.
 from __future__ import annotations
 
 import copy
-import difflib
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from solver.inputs import InputError, InputWarning, closest, did_you_mean, read_yaml
 from solver.step import DEFAULT_TOLERANCE, default_step
 
+EXAMPLE = "studies/reference.yaml"  # the scene file error messages point at
 
-class SceneError(ValueError):
+
+class SceneError(InputError):
     """A scene that the solver cannot run; the message names the key and what is allowed."""
+
+
+class SceneWarning(InputWarning):
+    """A scene value the solver runs but that is far outside shot peening: likely a unit slip."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +119,52 @@ SCHEMA: dict[str, Field] = {
 }
 
 
+@dataclass(frozen=True)
+class Plausible:
+    """Where a key's values lie in shot peening, to catch a unit slip (about x1000) that the
+    schema's wide bounds let through. Outside it is a warning, not an error: research scenes
+    may go beyond."""
+
+    low: float | None  # warn below (exclusive)
+    high: float | None  # warn above (exclusive)
+    usual: str  # what the practice is, for the message
+    slip: str  # the unit the value was likely given in
+
+
+# Sources: SAE J444 (cast shot S70-S930, 0.18-2.8 mm) and J1173 (cut wire), glass and ceramic
+# beads down to about 0.1 mm; air-blast nozzles of 3-20 mm bore at 50-300 mm stand-off and
+# 1-20 kg/min (Table 2 of the paper spans 6.4-15.9 mm, 60-180 mm, 8-48 m/s). Each bound sits
+# well inside the gap between the practice and its x1000 (or kg/s: x60) slip.
+PLAUSIBLE: dict[str, Plausible] = {
+    "shot.diameter_mm": Plausible(0.05, None, "shot peening media are 0.1-6 mm", "metres"),
+    "shot.density_kg_m3": Plausible(
+        500, None, "peening media are 1100-16000 kg/m3 (plastic to tungsten carbide)", "g/cm3"),
+    "nozzle.diameter_mm": Plausible(0.5, None, "blast nozzles are 3-20 mm", "metres"),
+    "nozzle.standoff_mm": Plausible(5, None, "stand-offs are 50-300 mm", "metres"),
+    "nozzle.exit_velocity_m_s": Plausible(
+        1, None, "peening nozzles give 20-100 m/s", "km/s"),
+    "nozzle.mass_flow_kg_min": Plausible(
+        0.1, None, "blast nozzles pass 1-20 kg/min", "kg/s or t/min"),
+    "plate.half_width_mm": Plausible(1, None, "peened plates are 10-1000 mm wide", "metres"),
+    "air.density_kg_m3": Plausible(0.1, None, "air is 1.2 kg/m3", "g/cm3"),
+    "air.viscosity_pa_s": Plausible(None, 2e-3, "air is 1.8e-5 Pa s (water 1e-3)", "mPa s"),
+    "solver.step_us": Plausible(1e-3, None, "this solver's steps are 1-100 us", "seconds"),
+}
+
+
+def unit_slips(values: Mapping[str, Any]) -> tuple[str, ...]:
+    """One message per value outside its key's :data:`PLAUSIBLE` range."""
+    out = []
+    for path, plausible in PLAUSIBLE.items():
+        value = values.get(path)
+        if value is None or value == 0:  # unset, or 0: an exact choice (still air), not a slip
+            continue
+        if ((plausible.low is not None and value < plausible.low)
+                or (plausible.high is not None and value > plausible.high)):
+            out.append(f"{path} = {value:g}: {plausible.usual}; did you give {plausible.slip}?")
+    return tuple(out)
+
+
 def default_scene() -> dict:
     """The nested default scene (Table 1), in the file's units."""
     nested: dict = {}
@@ -156,13 +208,24 @@ def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def _unknown_key_message(path: str) -> str:
-    close = difflib.get_close_matches(path, list(SCHEMA), n=1, cutoff=0.6)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
+def _children(parent: str) -> set[str]:
+    """The names one level below a section ("" for the top): its keys and subsections."""
+    prefix = f"{parent}." if parent else ""
+    return {path[len(prefix):].split(".")[0] for path in SCHEMA if path.startswith(prefix)}
+
+
+def unknown_key_hint(path: str) -> str:
+    """What to say after "unknown scene key 'x'": the key meant, at the same level (a typo), or
+    elsewhere (a key in the wrong section); "" when nothing is close."""
+    parent, _, leaf = path.rpartition(".")
+    prefix = f"{parent}." if parent else ""
+    guesses = [prefix + name for name in closest(leaf, _children(parent))]  # a typo
+    guesses += [key for key in SCHEMA if key.rsplit(".", 1)[-1] == leaf]  # in the wrong section
+    guesses = list(dict.fromkeys(guesses or closest(path, SCHEMA)))[:3]
     units = ""
-    if close and "_" in path and close[0].rsplit("_", 1)[0] == path.rsplit("_", 1)[0]:
+    if len(guesses) == 1 and "_" in path and guesses[0].rsplit("_", 1)[0] == path.rsplit("_", 1)[0]:
         units = " (the unit is part of the key name)"
-    return f"unknown scene key {path!r}{hint}{units}"
+    return did_you_mean(guesses) + units
 
 
 def _check_value(path: str, value: Any, field: Field) -> Any:
@@ -246,6 +309,7 @@ class Scene:
     height_max: float  # m
     initial_states: np.ndarray | None  # (shots, 2*dimension), SI
     source: dict  # the normalised nested mapping in file units, for provenance
+    warnings: tuple[str, ...] = ()  # values that look like a unit slip (see PLAUSIBLE)
 
     @property
     def nozzle_radius(self) -> float:
@@ -261,34 +325,67 @@ class Scene:
         return self.air_density / self.shot_density
 
 
+# top-level keys that only a study file has: a scene loader given one says to use `run`
+STUDY_ONLY_KEYS = frozenset({"study", "factors", "base", "design", "replicates"})
+
+
 def read_scene_mapping(scene: Mapping | str | Path) -> dict:
     """The raw ``scene:`` mapping of a YAML file, or the mapping itself."""
+    where = "scene"
     if isinstance(scene, str | Path):
-        path = Path(scene)
-        if not path.is_file():
-            raise SceneError(f"scene file {str(path)!r} does not exist")
-        with path.open() as handle:
-            data = yaml.safe_load(handle) or {}
-        if not isinstance(data, Mapping):
-            raise SceneError(f"scene file {str(path)!r} must hold a mapping")
-        data = data.get("scene", data)
+        where = str(scene)
+        data = read_yaml(scene, "scene", EXAMPLE, SceneError)
     else:
         data = scene
-        if isinstance(data, Mapping) and set(data) == {"scene"}:  # a whole scene file's mapping
-            data = data["scene"]
     if not isinstance(data, Mapping):
-        raise SceneError("the scene must be a mapping of keys (a 'scene:' section)")
+        raise SceneError(f"{where}: must hold a mapping with a 'scene:' section (see {EXAMPLE}), "
+                         f"got a {type(data).__name__}")
+    if STUDY_ONLY_KEYS & set(data) and "scene" not in data:
+        if where == "scene":
+            raise SceneError("scene: this is a study (it has a study's keys): use doe.run_study")
+        raise SceneError(f"{where}: is a study file, not a scene: use `peen-doe run {where}`")
+    if "scene" in data:
+        if set(data) != {"scene"}:
+            extra = ", ".join(repr(k) for k in data if k != "scene")
+            raise SceneError(f"{where}: unknown key {extra} beside 'scene:'; put every scene key "
+                             "under 'scene:'")
+        data = data["scene"]
+        if data is None:
+            raise SceneError(f"{where}: the 'scene:' section is empty; give its keys (see "
+                             f"{EXAMPLE}), or write `scene: {{}}` for the defaults")
+    if not isinstance(data, Mapping):
+        raise SceneError(f"{where}: the 'scene:' section must be a mapping of keys, "
+                         f"got {data!r:.40}")
     return dict(data)
 
 
-def load_scene(scene: Mapping | str | Path | Scene) -> Scene:
-    """Validate a scene (mapping, YAML path, or Scene) against the schema; SI units out."""
+def load_scene(scene: Mapping | str | Path | Scene, warn: bool = True) -> Scene:
+    """Validate a scene (mapping, YAML path, or Scene) against the schema; SI units out.
+
+    A value the schema allows but shot peening does not use (a unit slip, see
+    :data:`PLAUSIBLE`) is a :class:`SceneWarning` (unless ``warn`` is false) and is listed in
+    ``Scene.warnings``. Errors from a file start with the file's name."""
     if isinstance(scene, Scene):
         return scene
-    given = _flatten(read_scene_mapping(scene))
+    try:
+        loaded = _validated(read_scene_mapping(scene))
+    except SceneError as error:
+        where = str(scene) if isinstance(scene, str | Path) else None
+        if where is None or str(error).startswith(where):
+            raise
+        raise SceneError(f"{where}: {error}") from None
+    if warn:
+        prefix = f"{scene}: " if isinstance(scene, str | Path) else ""
+        for message in loaded.warnings:
+            warnings.warn(prefix + message, SceneWarning, stacklevel=2)
+    return loaded
+
+
+def _validated(given_tree: Mapping) -> Scene:
+    given = _flatten(given_tree)
     for path in given:
         if path not in SCHEMA:
-            raise SceneError(_unknown_key_message(path))
+            raise SceneError(f"unknown scene key {path!r}{unknown_key_hint(path)}")
     values = {path: _check_value(path, given.get(path, f.default), f) for path, f in SCHEMA.items()}
     source: dict = {}
     for path, value in values.items():
@@ -369,6 +466,7 @@ def _build(v: dict[str, Any], source: dict) -> Scene:
         height_max=v["outputs.height_max_mm"] * mm,
         initial_states=states,
         source=source,
+        warnings=unit_slips(v),
     )
 
 

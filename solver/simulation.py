@@ -32,8 +32,10 @@ DEFAULT_TIME_MARGIN = 10.0
 def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     """Simulate one scene (a mapping, a YAML path, or a Scene) and report what reached the plate.
 
-    Bad scenes raise :class:`solver.scene.SceneError` before any work. The result's ``status`` is
-    ``"success"`` when every shot left the scene, ``"max_time"`` when the time limit came first.
+    Bad scenes raise :class:`solver.scene.SceneError` before any work; a value that looks like a
+    unit slip warns (:class:`solver.scene.SceneWarning`) and is listed in ``warnings``. The
+    result's ``status`` is ``"success"`` when every shot left the scene, ``"max_time"`` when the
+    time limit came first.
     """
     clock_start = time.perf_counter()
     sc = load_scene(scene)
@@ -143,7 +145,7 @@ def _table(log, columns: tuple[str, ...], dimension: int, drop: tuple[str, ...] 
 
 
 def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
-    out = []
+    out = list(sc.warnings)  # the likely unit slips, also warned (SceneWarning) at load
     if counters[M.MAX_REYNOLDS] > RE_TABLE_MAX:
         out.append(f"particle Reynolds number reached {counters[M.MAX_REYNOLDS]:.3g}, beyond the "
                    f"drag law's range (35000): C_d = 0.445 (Newton regime) was kept")
