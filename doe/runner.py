@@ -14,14 +14,18 @@ factor values, e.g. a known-answer function standing in for the solver in tests.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import json
 import math
 import multiprocessing
+import os
 import signal
 import sys
+import threading
 import time
 import traceback
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -36,6 +40,7 @@ from tqdm import tqdm
 from doe.dataset import atomic_write, build_dataset, write_dataset
 from doe.study import Run, Study, load_study
 from solver.result import UNDEFINED_WHEN_EMPTY
+from solver.scene import SceneWarning
 
 EXECUTORS = ("process", "dask", "dask-local")
 PROGRESS = ("bar", "lines", "off")
@@ -173,11 +178,47 @@ def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | Non
         yield run, execute_run(model, run.scene)
 
 
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+PARENT_POLL_S = 0.5  # how often a worker looks whether its parent is still there
+
+
 def _init_worker(limit_blas: bool) -> None:
     # Ctrl-C reaches the whole process group; the parent alone handles it and stops the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent()
     if limit_blas:  # a worker that was not forked from the limited parent (see _process_pool)
         threadpool_limits(limits=1, user_api="blas")
+
+
+def _exit_with_parent() -> None:
+    """A parent killed outright (SIGKILL, the OOM killer) cannot stop its pool, and the workers
+    then wait on their task queue forever, holding 150-270 MB each: end this worker with it.
+
+    Linux: the kernel kills the worker when its parent goes (prctl PR_SET_PDEATHSIG). Elsewhere,
+    and as a second guard, a daemon thread sees the parent go by the worker being re-parented
+    (getppid changes). The parent is the OS one: the main process, or the fork server, which
+    exits with it. (PDEATHSIG follows the parent's thread that started the worker: the pool's
+    workers start in the thread that runs the study, which outlives the pool.)"""
+    parent = os.getppid()
+    _parent_death_signal()
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                     name="exit-with-parent").start()
+
+
+def _parent_death_signal() -> bool:
+    """Ask the kernel for SIGKILL when the parent exits; whether it was granted."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) == 0
+    except (OSError, AttributeError):  # no libc prctl (musl static, sandboxes)
+        return False
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)  # nothing to clean up: the parent stores every record, and it is gone
 
 
 def _execute_batch(model: Callable, scenes: list[Mapping]) -> list[dict]:
@@ -326,8 +367,16 @@ class SolverModel:
     identity: str
 
     def __call__(self, scene: Mapping) -> Any:
-        from solver import simulate
+        return _simulate_quietly(scene)
 
+
+def _simulate_quietly(scene: Mapping) -> Any:
+    """``solver.simulate`` without its unit-slip warnings: load_study gave each once, before
+    the runs (the results still list them)."""
+    from solver import simulate
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SceneWarning)
         return simulate(scene)
 
 
@@ -420,9 +469,7 @@ def write_base_figures(study: Study, directory: Path) -> str | None:
     except (OSError, ValueError):
         pass
     try:
-        from solver import simulate
-
-        result = simulate(scene)
+        result = _simulate_quietly(scene)
         from solver import figures  # a submodule: imported only when needed
 
         figures.write_scene_figures(result, directory)
