@@ -179,6 +179,9 @@ def _load(raw: dict, sha256: str | None, path: str | None) -> Study:
     if not isinstance(design_spec, Mapping) or "type" not in design_spec:
         raise StudyError("study.design: must be a mapping with a 'type' (e.g. orthogonal_array)")
     design = design_spec["type"]
+    if not isinstance(design, str):
+        raise StudyError(f"study.design.type: must be a design's name (e.g. orthogonal_array), "
+                         f"got {design!r}")
     options = {k: v for k, v in design_spec.items() if k != "type"}
     replicates = _integer(raw.get("replicates", 1), "study.replicates", low=1)
     seed = _integer(raw.get("seed", 0), "study.seed", low=0)

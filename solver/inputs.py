@@ -43,7 +43,10 @@ def read_yaml(path: str | Path, kind: str, example: str, error: type[InputError]
         raise error(f"{path}: is a folder, not a {kind} file (e.g. {example})")
     if not path.is_file():
         raise error(f"{path}: {kind} file does not exist")
-    content = path.read_bytes()
+    try:
+        content = path.read_bytes()
+    except OSError as bad:  # e.g. no permission
+        raise error(f"{path}: cannot read it: {bad.strerror}") from None
     try:
         text = content.decode("utf-8")
     except UnicodeDecodeError as bad:

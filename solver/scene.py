@@ -133,8 +133,9 @@ class Plausible:
 
 # Sources: SAE J444 (cast shot S70-S930, 0.18-2.8 mm) and J1173 (cut wire), glass and ceramic
 # beads down to about 0.1 mm; air-blast nozzles of 3-20 mm bore at 50-300 mm stand-off and
-# 1-20 kg/min (Table 2 of the paper spans 6.4-15.9 mm, 60-180 mm, 8-48 m/s). Each bound sits
-# well inside the gap between the practice and its x1000 (or kg/s: x60) slip.
+# 1-20 kg/min (Table 2 of the paper spans 6.4-15.9 mm, 60-180 mm, 8-48 m/s); default steps of
+# 143-2000 us, verify's finest 2.5 us. Each bound sits well inside the gap between the practice
+# and its x1000 (or kg/s: x60) slip.
 PLAUSIBLE: dict[str, Plausible] = {
     "shot.diameter_mm": Plausible(0.05, None, "shot peening media are 0.1-6 mm", "metres"),
     "shot.density_kg_m3": Plausible(
@@ -148,7 +149,7 @@ PLAUSIBLE: dict[str, Plausible] = {
     "plate.half_width_mm": Plausible(1, None, "peened plates are 10-1000 mm wide", "metres"),
     "air.density_kg_m3": Plausible(0.1, None, "air is 1.2 kg/m3", "g/cm3"),
     "air.viscosity_pa_s": Plausible(None, 2e-3, "air is 1.8e-5 Pa s (water 1e-3)", "mPa s"),
-    "solver.step_us": Plausible(1e-3, None, "this solver's steps are 1-100 us", "seconds"),
+    "solver.step_us": Plausible(0.01, None, "steps here are 1-2000 us", "seconds"),
 }
 
 
@@ -245,14 +246,14 @@ def _check_value(path: str, value: Any, field: Field) -> Any:
         return value  # checked with the geometry it depends on
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
+    if not math.isfinite(value):  # before int(), which cannot take nan or inf
+        raise SceneError(f"scene key {path!r} must be finite, got {value!r}")
     if field.kind is int:
         if float(value) != int(value):
             raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
         value = int(value)
     else:
         value = float(value)
-    if not math.isfinite(value):
-        raise SceneError(f"scene key {path!r} must be finite, got {value!r}")
     if field.choices is not None and value not in field.choices:
         raise SceneError(f"scene key {path!r} must be {field.describe()}, got {value!r}")
     low_bad = field.low is not None and (

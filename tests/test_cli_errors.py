@@ -46,6 +46,7 @@ FILES: dict[str, str | bytes] = {
     "nested_typo.yaml": "scene:\n  nozzle: {diamter_mm: 9.5}\n",
     "misplaced.yaml": "scene:\n  diameter_mm: 1.0\n",
     "wrong_type.yaml": "scene:\n  shots: five\n",
+    "nan_int.yaml": "scene:\n  shots: .nan\n",
     "bool_number.yaml": "scene:\n  shot: {diameter_mm: true}\n",
     "section_value.yaml": "scene:\n  nozzle: 9.5\n",
     "beside_scene.yaml": "scene: {shots: 5}\nshots: 5\n",
@@ -55,6 +56,7 @@ FILES: dict[str, str | bytes] = {
     "study_factor_path.yaml": study_with(factors={"d": {"path": "shot.diameter",
                                                         "levels": [0.5]}}),
     "study_design_type.yaml": study_with(design={"type": "full_factorail"}),
+    "study_design_list.yaml": study_with(design={"type": ["sobol"]}),
     "study_design_option.yaml": study_with(design={"type": "sobol", "n": 8}),
     "study_bad_level.yaml": factor_with(levels=[-1, 0.5]),
     "old.nc": b"",  # written as an older layout below
@@ -95,6 +97,8 @@ CASES = {
                                  "did you mean 'shot.diameter_mm' or 'nozzle.diameter_mm'?"),
     "wrong type": (["simulate", "{d}/wrong_type.yaml"],
                    "wrong_type.yaml: scene key 'shots' must be an integer"),
+    "nan for an integer": (["simulate", "{d}/nan_int.yaml"],
+                           "nan_int.yaml: scene key 'shots' must be finite, got nan"),
     "bool for a number": (["simulate", "{d}/bool_number.yaml"],
                           "scene key 'shot.diameter_mm' must be a number"),
     "value for a section": (["simulate", "{d}/section_value.yaml"],
@@ -110,6 +114,8 @@ CASES = {
     "factor path typo": (["run", "{d}/study_factor_path.yaml"],
                          "study.factors.d.path: unknown scene key 'shot.diameter'; did you "
                          "mean 'shot.diameter_mm'?"),
+    "design type not a name": (["run", "{d}/study_design_list.yaml"],
+                               "study.design.type: must be a design's name"),
     "design type typo": (["run", "{d}/study_design_type.yaml"],
                          "study.design.type: unknown design 'full_factorail'; did you mean "
                          "'full_factorial'?"),
@@ -167,12 +173,13 @@ def test_bad_input_is_one_line_and_exit_2(folder, capsys, monkeypatch, args, exp
     assert expected.format(d=folder) in err, err
 
 
-def test_report_on_the_study_nc_itself_writes_beside_it(tmp_path, capsys):
-    from test_report import tiny_study
-
-    study = tiny_study(tmp_path)
-    assert main(["report", str(study / "study.nc")]) == 0
-    assert (study / "report.html").is_file()
+def test_report_on_the_study_nc_itself_writes_beside_it(tmp_path):
+    ds = make_dataset(full_factorial({"a": [0.0, 1.0]}), lambda row: {"y": row["a"]},
+                      replicates=2)
+    (tmp_path / "one").mkdir()
+    ds.to_netcdf(tmp_path / "one" / "study.nc")
+    assert main(["report", str(tmp_path / "one" / "study.nc")]) == 0
+    assert (tmp_path / "one" / "report.html").is_file()
 
 
 @pytest.mark.parametrize("call, argument, error, expected", [
