@@ -1280,10 +1280,10 @@ def check_scene(name: str, entry: Mapping) -> dict:
     """Run one matrix scene (all shots' trajectories recorded) and its half-step twin; returns
     a row: name, passed, failed invariants, details, seconds."""
     start = time.perf_counter()
+    from solver.scene import load_scene
+
     scene = entry["scene"]
-    probe = simulate(_merge(scene, {"outputs": {"trajectories": 0, "events": False,
-                                                "histograms": False}}))
-    shots = int(probe.metrics["shots"])
+    shots = load_scene(scene).shots  # (the nozzle's count, or the injected rows)
     full = _merge(scene, {"outputs": {"trajectories": shots, "events": True}})
     result = simulate(full)
     step = result.scene.step * 1e6

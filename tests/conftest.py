@@ -1,8 +1,11 @@
-"""Shared fixtures."""
+"""Shared fixtures, and the compiled kernels shared by the test processes."""
 
 from __future__ import annotations
 
 import copy
+import fcntl
+import os
+import time
 from pathlib import Path
 
 import pytest
@@ -37,3 +40,92 @@ def write_study(tmp_path):
         return path
 
     return write
+
+
+# --------------------------------------------------------------------------------------------
+# Compiled kernels
+#
+# Each combination of what a scene leaves out (the air flow, drag, shot-shot contacts,
+# histograms, event tables, trajectories) is its own kernel specialisation, 20-40 s to compile
+# on an empty numba cache (a fresh clone, CI): most of the suite's time. Every combination the
+# suite runs is compiled once, before the first test that uses the solver, by whichever test
+# process claims it first: with pytest-xdist the workers compile different ones at the same
+# time, then wait for each other, and load the rest from the cache (~0.1 s each) instead of
+# compiling them again. A test with a combination missing here still works: it compiles it.
+
+QUIET = {"histograms": False}  # (events are off by default)
+EVENTS = {"events": True}
+TRAJECTORIES = {"events": True, "trajectories": 1}
+NO_COLLISIONS = {"shot_collisions": False}
+STILL_AIR = {"jet": False}
+NO_DRAG = {"drag": False}
+WARM_SCENES = [  # (physics, outputs), most used first
+    ({}, {}),  # studies, the default
+    ({}, EVENTS),
+    ({}, TRAJECTORIES),  # figures, the stability checks
+    (NO_COLLISIONS, EVENTS),  # single shots against solve_ivp
+    (NO_COLLISIONS, {}),  # verify's corner checks
+    ({}, QUIET),
+    ({**STILL_AIR, **NO_COLLISIONS}, EVENTS),
+    (STILL_AIR, EVENTS),
+    (STILL_AIR, TRAJECTORIES),
+    (NO_DRAG, EVENTS),
+    (NO_DRAG, TRAJECTORIES),
+    ({}, {**QUIET, **EVENTS}),  # the bench's switch rows from here on
+    (NO_COLLISIONS, QUIET),
+    ({**STILL_AIR, **NO_COLLISIONS}, QUIET),
+    ({**NO_DRAG, **NO_COLLISIONS}, QUIET),
+]
+WARM_TIMEOUT_S = 900.0  # a kernel another worker claimed not ready by then: the test compiles it
+
+
+def _serialise_numba_cache_saves(lock: Path) -> None:
+    """numba saves a compiled overload by reading its function's cache index, adding the
+    entry and writing it back, with no lock: two processes saving two specialisations of one
+    function at once could drop one from the index or give it the other's data file. Done
+    under a file lock here (forked pool workers inherit it)."""
+    from numba.core import caching
+
+    save = caching.IndexDataCacheFile.save
+
+    def locked_save(self, key, data):
+        with open(lock, "a") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            save(self, key, data)
+
+    caching.IndexDataCacheFile.save = locked_save
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_first(request):
+    """With any test that runs the solver among those collected, the kernels come first, in
+    every worker (so that all of them compile at once): not only at that test."""
+    if any("compiled_kernels" in item.fixturenames for item in request.session.items):
+        request.getfixturevalue("compiled_kernels")
+
+
+@pytest.fixture(scope="session")
+def compiled_kernels(tmp_path_factory):
+    """Every kernel in WARM_SCENES compiled (or loaded from the numba cache); for the test
+    modules that run the solver (``pytestmark``)."""
+    from solver import simulate
+
+    # under pytest-xdist the workers' temporary folders share a parent: the claims live there
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = shared.parent
+    _serialise_numba_cache_saves(shared / "numba-cache.lock")
+    for i, (physics, outputs) in enumerate(WARM_SCENES):
+        try:
+            os.close(os.open(shared / f"kernel-{i}.claim", os.O_CREAT | os.O_EXCL))
+        except FileExistsError:
+            continue
+        try:  # two shots for 50 ms: the types of a real run, no time
+            simulate({"shots": 2, "physics": physics, "outputs": outputs,
+                      "solver": {"max_time_s": 0.05}})
+        finally:
+            (shared / f"kernel-{i}.done").touch()
+    deadline = time.monotonic() + WARM_TIMEOUT_S  # the other worker's share, still compiling
+    for i in range(len(WARM_SCENES)):
+        while not (shared / f"kernel-{i}.done").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)

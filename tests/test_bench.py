@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from doe import bench
 from doe.cli import build_parser
+
+# the solver's kernels, compiled once for the session (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 
 def test_scene_switches_baseline_parts_run_on_tiny_inputs():

@@ -11,6 +11,9 @@ from doe.cli import main
 from solver import simulate
 from solver.figures import write_scene_figures
 
+# the solver's kernels, compiled once for the session (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
+
 FIGURES = ("air_velocity", "trajectories", "collisions", "plate_impacts")
 
 

@@ -18,6 +18,9 @@ from doe.cli import main
 from doe.runner import FunctionModel, execute_run, model_identity, run_study, summary
 from doe.study import load_study
 
+# the solver's kernels, compiled once for the session (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
+
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
 

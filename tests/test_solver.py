@@ -19,9 +19,16 @@ from solver.nozzle import jet_parameters
 from solver.scene import load_scene
 from solver.step import MAX_STEP, TOLERANCE_EXPONENT
 
+# the solver's kernels, compiled once for the session (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
+
 D = 1.18e-3
 RHO_P, RHO_F, MU, G = 7850.0, 1.204, 1.81e-5, 9.81
 EVENTS = {"outputs": {"events": True}}  # the per-event tables, off by default
+# Each switch combination is a kernel compiled apart (tests/conftest.py): single-shot tests
+# whose physics does not care keep shot-shot collisions on (nothing to meet) and the events
+# on, to share a kernel with the other no-drag tests instead of compiling one of their own.
+NO_DRAG_SHARED_KERNEL = {"drag": False, "gravity": False, "shot_collisions": True}
 
 
 def one_shot(state, **scene):
@@ -157,7 +164,8 @@ def test_head_on_collision_of_two_shots_swaps_their_velocities():
 
 
 def test_plate_bounce_returns_exactly_minus_restitution_times_vz():
-    res = simulate(one_shot([0.0, 0.05, 0.0, -20.0], physics={"drag": False, "gravity": False},
+    # (collisions on, though one shot has nothing to meet: the kernel the no-drag tests share)
+    res = simulate(one_shot([0.0, 0.05, 0.0, -20.0], physics=NO_DRAG_SHARED_KERNEL,
                             plate={"restitution": 0.3}, outputs={"trajectories": 1}))
     assert len(res.impacts) == 1
     vz = res.impacts.vz.iloc[0]
@@ -196,7 +204,8 @@ def test_low_restitution_ends_with_resting_shots():
     # the inelastic collapse: in still air a bouncing shot's rebounds shrink geometrically
     # (2, 0.2, 0.02 m/s) towards infinitely many impacts; below the rebound threshold it rests,
     # slides on the frictionless plate and leaves at the edge
-    res = simulate(one_shot([0.0, 0.01, 0.5, -2.0], physics={"drag": False},
+    res = simulate(one_shot([0.0, 0.01, 0.5, -2.0],
+                            physics={**NO_DRAG_SHARED_KERNEL, "gravity": True},
                             plate={"restitution": 0.1}, outputs={"trajectories": 1},
                             solver={"step_us": 200.0}))
     m = res.metrics
@@ -327,7 +336,8 @@ def test_shots_pressed_together_slower_than_the_rebound_threshold_stay_in_contac
     # a collision; it removes the closing speed and conserves momentum
     res = simulate({"injection": {"initial_states": [[0.0, 0.05, 1.0001, 0.0],
                                                      [D, 0.05, 1.0, 0.0]]},
-                    "physics": {"drag": False, "gravity": False}, "outputs": {"trajectories": 2}})
+                    "physics": {"drag": False, "gravity": False},
+                    "outputs": {"trajectories": 2, **EVENTS["outputs"]}})  # (shared kernel)
     assert res.status == "success"
     assert res.metrics["shot_collisions"] == 0
     assert any("not counted as collisions" in w for w in res.warnings)
@@ -360,9 +370,8 @@ def test_a_slow_bouncy_scene_ends_within_the_default_time_limit():
     # limit (emission + 2 s) cut such runs (a Table 2 corner did: d 0.85, C_R 0.9, 7.78 m/s)
     scene = {"shot": {"diameter_mm": 0.85}, "nozzle": {"standoff_mm": 150},
              "plate": {"restitution": 0.9},
-             "physics": {"jet": False, "shot_collisions": False},
-             "injection": {"initial_states": [[0.02, 0.15, 0.02, 0.0]]},
-             "outputs": {"events": False}}
+             "physics": {"jet": False},  # (collisions and events on: a shared kernel)
+             "injection": {"initial_states": [[0.02, 0.15, 0.02, 0.0]]}, **EVENTS}
     res = simulate(scene)
     assert res.status == "success", res.message
     assert res.metrics["simulated_time_s"] > 3.5

@@ -15,6 +15,9 @@ from doe.cli import main
 from solver import simulate
 from solver.flow import build_flow_table, jet_velocity, table_error
 
+# the solver's kernels, compiled once for the session (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
+
 
 def test_reference_matches_the_analytic_terminal_velocity():
     # the independent reference itself: a 0.05 mm shot dropped 2 m in still air lands at the
