@@ -51,7 +51,8 @@ def write_study(tmp_path):
 # suite runs is compiled once, before the first test that uses the solver, by whichever test
 # process claims it first: with pytest-xdist the workers compile different ones at the same
 # time, then wait for each other, and load the rest from the cache (~0.1 s each) instead of
-# compiling them again. A test with a combination missing here still works: it compiles it.
+# compiling them again. A test with a combination missing here still works: it compiles it (a
+# new test had better use one of these).
 
 QUIET = {"histograms": False}  # (events are off by default)
 EVENTS = {"events": True}
@@ -71,10 +72,6 @@ WARM_SCENES = [  # (physics, outputs), most used first
     (STILL_AIR, TRAJECTORIES),
     (NO_DRAG, EVENTS),
     (NO_DRAG, TRAJECTORIES),
-    ({}, {**QUIET, **EVENTS}),  # the bench's switch rows from here on
-    (NO_COLLISIONS, QUIET),
-    ({**STILL_AIR, **NO_COLLISIONS}, QUIET),
-    ({**NO_DRAG, **NO_COLLISIONS}, QUIET),
 ]
 WARM_TIMEOUT_S = 900.0  # a kernel another worker claimed not ready by then: the test compiles it
 
@@ -87,12 +84,15 @@ def _serialise_numba_cache_saves(lock: Path) -> None:
     from numba.core import caching
 
     save = caching.IndexDataCacheFile.save
+    if getattr(save, "locked", False):  # the solver locks them itself
+        return
 
     def locked_save(self, key, data):
         with open(lock, "a") as handle:
             fcntl.flock(handle, fcntl.LOCK_EX)
             save(self, key, data)
 
+    locked_save.locked = True
     caching.IndexDataCacheFile.save = locked_save
 
 

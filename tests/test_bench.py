@@ -2,22 +2,39 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from types import SimpleNamespace
 
 import pytest
 
 from doe import bench
 from doe.cli import build_parser
+from solver.scene import load_scene
 
 # the solver's kernels, compiled once for the session (tests/conftest.py)
 pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 
-def test_scene_switches_baseline_parts_run_on_tiny_inputs():
+def validated_stand_in(scene):
+    """In place of simulate: validates the scene, returns a result with the fields the bench
+    reads."""
+    sc = load_scene(scene)
+    return SimpleNamespace(timings={"kernel": 1e-3}, metrics={
+        "shots": float(sc.shots), "steps": 10.0, "shot_steps": 100.0, "shot_collisions": 0.0})
+
+
+def test_scene_switches_baseline_parts_run_on_tiny_inputs(monkeypatch):
     scene = bench.scene_part(repeats=1, shots=5)
     assert len(scene.rows) == 4 and all(r["seconds"] > 0 for r in scene.rows)
-    switches = bench.switches_part(repeats=1, shots=5)
+    # the switch rows' scenes validated, the part's table and breakdown built from stand-in
+    # runs: four of its rows are kernel specialisations no test runs otherwise, 20-40 s of
+    # compiling each on a fresh clone (timings are the bench's business, not the suite's)
+    with monkeypatch.context() as patched:
+        patched.setattr(bench, "simulate", validated_stand_in)
+        switches = bench.switches_part(repeats=1, shots=5)
     assert "where a shot-step's time goes" in switches.body.lower()
+    assert len(switches.rows) == 13
     base = bench.baseline_part(shots=2, repeats=1, solver_shots=5, dimensions=(2,),
                                tolerances=((1e-6, 1e-9),))
     (row,) = base.rows
@@ -31,13 +48,17 @@ def test_baseline_reaches_the_plate_in_3d():
     assert all(g["vz_impact"] < 0 and math.isfinite(g["t_impact"]) for g in got)
 
 
-def test_scaling_study_large_sobol_and_summary(tmp_path):
+def test_scaling_study_large_sobol_and_summary(tmp_path, monkeypatch):
     scaling = bench.scaling_part(targets=(10,), repeats=1, dimensions=(2,),
                                  point_timeout=120, sim_time=0.004, out_dir=tmp_path)
     assert [(r["target"], r["collisions"]) for r in scaling.rows] == [(10, False), (10, True)]
     assert all(r["in_flight"] > 0 for r in scaling.rows)
     assert (tmp_path / "scaling.png").exists()
+    # (one alone-and-pair round of the capacity probe, not two: three fresh interpreters fewer)
+    monkeypatch.setattr(bench, "parallel_capacity",
+                        functools.partial(bench.parallel_capacity, repeats=1))
     study = bench.study_part(repeats=1, sizes=(1,), shots=3, capacity_seconds=0.2, table2=False)
+    assert study.rows[-1]["capacity"] > 0
     assert [r["workers"] for r in study.rows] == [1, 2, "ratio", "capacity"]
     large = bench.large_part(shots=(20, 40), repeats=1)
     assert [(r["shots"], r["events"]) for r in large.rows] == [(20, False), (40, False),
