@@ -48,7 +48,7 @@ def write_study(tmp_path):
 # Each combination of what a scene leaves out (the air flow, drag, shot-shot contacts,
 # histograms, event tables, trajectories) is its own kernel specialisation, 20-40 s to compile
 # on an empty numba cache (a fresh clone, CI): most of the suite's time. Every combination the
-# suite runs is compiled once, before the first test that uses the solver, by whichever test
+# suite runs is compiled once, before the first test that runs the solver, by whichever test
 # process claims it first: with pytest-xdist the workers compile different ones at the same
 # time, then wait for each other, and load the rest from the cache (~0.1 s each) instead of
 # compiling them again. A test with a combination missing here still works: it compiles it (a
@@ -96,18 +96,18 @@ def _serialise_numba_cache_saves(lock: Path) -> None:
     caching.IndexDataCacheFile.save = locked_save
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _kernels_first(request):
-    """With any test that runs the solver among those collected, the kernels come first, in
-    every worker (so that all of them compile at once): not only at that test."""
-    if any("compiled_kernels" in item.fixturenames for item in request.session.items):
-        request.getfixturevalue("compiled_kernels")
+def pytest_collection_modifyitems(config, items):
+    """The tests that run the solver first: pytest-xdist's worksteal hands each worker a
+    contiguous half of the tests, so one worker starts compiling at once while the other runs
+    the tests that need no kernel, then steals from the first and claims the kernels still
+    unclaimed, by then without compiling the helpers every kernel calls a second time."""
+    items.sort(key=lambda item: "compiled_kernels" not in item.fixturenames)
 
 
 @pytest.fixture(scope="session")
 def compiled_kernels(tmp_path_factory):
-    """Every kernel in WARM_SCENES compiled (or loaded from the numba cache); for the test
-    modules that run the solver (``pytestmark``)."""
+    """Every kernel in WARM_SCENES compiled (or loaded from the numba cache): for the tests
+    that run the solver (``pytestmark`` of their modules)."""
     from solver import simulate
 
     # under pytest-xdist the workers' temporary folders share a parent: the claims live there

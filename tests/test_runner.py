@@ -19,7 +19,7 @@ from doe.runner import FunctionModel, execute_run, model_identity, run_study, su
 from doe.study import load_study
 
 # the solver's kernels, compiled once for the session (tests/conftest.py)
-pytestmark = pytest.mark.usefixtures("compiled_kernels")
+real_solver = pytest.mark.usefixtures("compiled_kernels")
 
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
@@ -229,6 +229,7 @@ def test_bad_executor_settings(tiny_study, tmp_path):
         run_study(tiny_study, workers=0, model=noisy, out_dir=tmp_path)
 
 
+@real_solver
 def test_real_solver_tiny_study(tmp_path, tiny_study):
     if not hasattr(importlib.import_module("solver"), "simulate"):
         pytest.skip("solver.simulate has not landed")
@@ -253,6 +254,7 @@ def _no_figures(result, directory):
     raise RuntimeError("no display")
 
 
+@real_solver
 @pytest.mark.parametrize("workers", [1, 2])
 def test_failed_base_figures_are_noted_and_the_study_goes_on(tmp_path, tiny_study, monkeypatch,
                                                                capsys, workers):
@@ -266,6 +268,7 @@ def test_failed_base_figures_are_noted_and_the_study_goes_on(tmp_path, tiny_stud
     assert not (tmp_path / "tiny" / "base" / "scene.json").exists()  # drawn next time
 
 
+@real_solver
 def test_stored_runs_are_reused_only_by_the_same_solver(tmp_path, tiny_study, monkeypatch):
     import solver
 
