@@ -16,6 +16,9 @@ from doe.cli import main
 from doe.runner import FunctionModel
 from solver.scene import PLAUSIBLE, SceneWarning, load_scene
 
+# the solver's kernels, compiled once for the session (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
+
 ROOT = Path(__file__).resolve().parent.parent
 # key -> a slipped value the schema accepts (with what else it needs to be a valid scene)
 SLIPS = {
