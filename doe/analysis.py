@@ -43,6 +43,15 @@ QUANTILE_BINS = 5
 SWEEP = "sweep"  # one-at-a-time designs: the factor each point sweeps
 REPLICATE_NOISE = "replicate noise"
 RESIDUAL = "residual"
+LOG, LINEAR = "log", "linear"
+# An effect matters in practice when its level means differ by this share of the metric's mean
+# (on a log scale: by this factor minus one).
+PRACTICAL = 0.05
+# Verdicts of practical_effects, in the order they are decided.
+BELOW_NOISE = "below replicate noise"
+ALIASED = "not separable from interactions"
+SMALL = "too small to matter"
+MATTERS = "matters"
 
 
 
@@ -733,3 +742,186 @@ def response_distributions(ds: xr.Dataset, histogram: str) -> pd.DataFrame:
                 "value": hist.values[pick].mean(axis=0), "n": int(pick.sum()),
             }))
     return pd.concat(frames, ignore_index=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# The scale an effect is read on, and whether it matters in practice
+
+
+def metric_scales(ds: xr.Dataset, metrics: list[str] | str | None = None) -> dict[str, str]:
+    """metric -> "log" or "linear": the scale on which the design's additive model holds best.
+
+    Log when the metric is positive in every run and, on a balanced orthogonal design, the main
+    effects leave less variance to interactions and residual on log10 than on the linear scale
+    (multiplicative effects, energy ~ d^3 v^2, are additive there); on other designs, when the
+    point means span a decade or more. Linear otherwise, and on ties.
+    """
+    metrics = metric_names(ds, metrics)
+    logged = log_metrics(ds, metrics)
+    candidates = [m for m in metrics if f"log10_{m}" in logged.data_vars]
+    scales = dict.fromkeys(metrics, LINEAR)
+    if not candidates:
+        return scales
+    try:
+        shares = anova(logged, candidates + [f"log10_{m}" for m in candidates])
+    except NotApplicable:
+        for m in candidates:
+            means = _point_means(ds, m)
+            scales[m] = LOG if means.max() >= 10 * means.min() else LINEAR
+        return scales
+    for m in candidates:
+        if unexplained_share(shares, f"log10_{m}") < unexplained_share(shares, m) - 1e-9:
+            scales[m] = LOG
+    return scales
+
+
+def unexplained_share(shares: pd.DataFrame, metric: str) -> float:
+    """Share of variance the main effects leave to interactions and residual (anova's table)."""
+    rows = shares[shares["metric"] == metric]
+    left = rows["source"].str.contains(":") | (rows["source"] == RESIDUAL)
+    return float(rows.loc[left, "share"].sum())
+
+
+def on_scale(ds: xr.Dataset, metric: str, scale: str) -> tuple[xr.Dataset, str]:
+    """The Dataset and variable holding ``metric`` on ``scale`` (log10_<metric> for log)."""
+    if scale == LINEAR:
+        return ds, metric
+    return log_metrics(ds, metric), f"log10_{metric}"
+
+
+def effects_on_scale(
+    ds: xr.Dataset, scales: dict[str, str] | None = None, confidence: float = 0.95
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Main effects and their ranges per metric on its scale (default: :func:`metric_scales`
+    of the headline metrics).
+
+    On the log scale a level's ``mean`` is the geometric mean of its points (10 ** the mean of
+    log10) and the interval is back-transformed; ``scale`` says which. The ranges table is in the
+    scale's own terms (log10 units for log) and adds ``verdict`` from :func:`practical_verdict`.
+    """
+    scales = metric_scales(ds) if scales is None else scales
+    effects, ranges = [], []
+    for metric, scale in scales.items():
+        scaled, name = on_scale(ds, metric, scale)
+        effect = main_effects(scaled, name, confidence)
+        spread = effect_ranges(scaled, name, confidence, effects=effect)
+        if scale == LOG:
+            effect[["mean", "ci_low", "ci_high"]] = 10.0 ** effect[["mean", "ci_low", "ci_high"]]
+        grand = float(np.nanmean(ds[metric].values))
+        spread["relative"] = (10.0 ** spread["range"] - 1 if scale == LOG
+                              else spread["range"] / abs(grand) if grand else np.nan)
+        spread["verdict"] = [practical_verdict(row) for row in spread.itertuples()]
+        spread["factor_units"] = [units(ds, f) for f in spread["factor"]]
+        for table in (effect, spread):
+            table["metric"], table["scale"] = metric, scale
+            table["units"] = units(ds, metric)
+        effects.append(effect)
+        ranges.append(spread)
+    return pd.concat(effects, ignore_index=True), pd.concat(ranges, ignore_index=True)
+
+
+def practical_verdict(row: Any) -> str:
+    """Below noise; else too small to matter (under PRACTICAL, whatever its cause); else not
+    separable from the interactions the design aliases with it; else it matters."""
+    if row.significant is not pd.NA and not row.significant:
+        return BELOW_NOISE
+    if row.relative < PRACTICAL:
+        return SMALL
+    if row.above_residual is not pd.NA and not row.above_residual:
+        return ALIASED
+    return MATTERS
+
+
+# ---------------------------------------------------------------------------------------------
+# Sobol indices with their noise floor, beside the orthogonal array's shares
+
+
+def replicate_noise_share(ds: xr.Dataset, metric: str) -> float:
+    """Share of the variance of the point means (what Sobol indices divide) that is noise.
+
+    The pooled within-point variance of the replicates over r replicates, against the variance
+    of the point means: every total index carries about this much noise, so an index below it
+    is not sensitivity. NaN without replicates.
+    """
+    table = runs(ds, [metric]).dropna(subset=[metric])
+    ss, df = _pure_error(table, metric)
+    if df == 0:
+        return float("nan")
+    means = table.groupby("point")[metric].mean()
+    noise = ss / df / table.groupby("point")[metric].count().mean()
+    return float(noise / means.var(ddof=1))
+
+
+def sobol_table(
+    ds: xr.Dataset, scales: dict[str, str], seed: int = 1, num_resamples: int = 1000
+) -> pd.DataFrame:
+    """Per metric (on its scale) and factor: S1, S1_conf, ST, ST_conf (95 % half-widths, as
+    SALib gives them) and the replicate noise's share of the variance (``noise_share``).
+
+    A metric without indices (constant, or too few complete base samples) is left out.
+    """
+    frames = []
+    for metric, scale in scales.items():
+        scaled, name = on_scale(ds, metric, scale)
+        try:
+            si = sobol_indices(scaled, name, seed=seed, num_resamples=num_resamples)
+        except NotApplicable:
+            continue
+        wide = si[si["index"].isin(["S1", "ST"])].pivot(index="factor", columns="index",
+                                                         values=["value", "conf"])
+        frames.append(pd.DataFrame({
+            "metric": metric, "factor": wide.index, "S1": wide[("value", "S1")],
+            "S1_conf": wide[("conf", "S1")], "ST": wide[("value", "ST")],
+            "ST_conf": wide[("conf", "ST")], "scale": scale,
+            "noise_share": replicate_noise_share(scaled, name),
+            "n_base": int(si["n_base"].iloc[0]),
+        }).set_index("factor").loc[factor_names(ds)].reset_index())
+    columns = ["metric", "factor", "S1", "S1_conf", "ST", "ST_conf", "scale", "noise_share",
+               "n_base"]
+    return pd.concat(frames, ignore_index=True)[columns] if frames else pd.DataFrame(
+        columns=columns)
+
+
+def shares_beside_indices(ds: xr.Dataset, sobol: pd.DataFrame,
+                          tolerance: float = 0.05) -> pd.DataFrame:
+    """The orthogonal array's main-effect shares beside the first-order indices, where the two
+    estimate the same thing: the main effects' share of the variance (replicate noise taken
+    out) over the design's levels, against S1 over the bounds, on the same scale.
+
+    They are comparable when the additive model holds on that scale (the residual and
+    interactions leave at most 10 % on the array, the S1 add up to 0.9 or more); ``agree`` when
+    they differ by at most the larger of S1's interval half-width and ``tolerance``. The levels
+    are not a uniform sample of the bounds, so close but not equal is expected.
+    """
+    rows = []
+    for (metric, scale), group in sobol.groupby(["metric", "scale"], sort=False):
+        scaled, name = on_scale(ds, metric, scale)
+        table = anova(scaled, name)
+        model = table[~table["source"].isin([REPLICATE_NOISE])]
+        share = model.set_index("source")["sum_sq"] / model["sum_sq"].sum()
+        additive = (unexplained_share(model.assign(share=share.to_numpy()), name) <= 0.1
+                    and group["S1"].sum() >= 0.9)
+        for row in group.itertuples():
+            gap = abs(share[row.factor] - row.S1)
+            rows.append({"metric": metric, "scale": scale, "factor": row.factor,
+                         "anova_share": float(share[row.factor]), "S1": row.S1,
+                         "S1_conf": row.S1_conf, "comparable": additive,
+                         "agree": bool(gap <= max(row.S1_conf, tolerance)) if additive
+                         else pd.NA})
+    return pd.DataFrame(rows)
+
+
+def sobol_widths(ds: xr.Dataset, scales: dict[str, str],
+                 n_steps: tuple[int, ...] = (256, 512, 1024)) -> pd.DataFrame:
+    """The widest 95 % interval (2 x SALib's half-width) over each metric's S1 and ST, from the
+    first n base samples of a Sobol study (powers of two are proper Sobol designs): how large
+    N must be for intervals of a given width."""
+    rows = []
+    for metric, scale in scales.items():
+        scaled, name = on_scale(ds, metric, scale)
+        for n in n_steps:
+            si = sobol_indices(scaled, name, n_base=n)
+            conf = si.loc[si["index"].isin(["S1", "ST"]), "conf"]
+            rows.append({"metric": metric, "scale": scale, "n_base": int(si["n_base"].iloc[0]),
+                         "width": float(2 * conf.max())})
+    return pd.DataFrame(rows).pivot(index=["metric", "scale"], columns="n_base", values="width")

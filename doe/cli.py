@@ -92,10 +92,14 @@ def _run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     study = load_study(args.study)
     folder = args.out / study.name
+    # the main design runs into <out>/<name>, a sensitivity part into <out>/<name>/sobol
+    out_dirs = [args.out] + [folder] * (len(study.parts) - 1)
     try:
-        ds = run_study(study, workers=args.workers, executor=args.executor,
-                       scheduler=args.scheduler, out_dir=args.out, model=args.model,
-                       progress=args.progress, retry_failed=args.retry_failed)
+        datasets = [run_study(part, workers=args.workers, executor=args.executor,
+                              scheduler=args.scheduler, out_dir=out_dir, model=args.model,
+                              progress=args.progress, retry_failed=args.retry_failed,
+                              base_figures=part is study)
+                    for part, out_dir in zip(study.parts, out_dirs, strict=True)]
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished runs are saved under {folder / 'runs'}; "
               "run the same command again to resume", file=sys.stderr)
@@ -109,8 +113,10 @@ def _run(args: argparse.Namespace) -> int:
         except ImportError:
             pass
         else:
-            print(f"report: {write_report(folder, ds)}")
-    print(summary(ds, time.perf_counter() - start, folder))
+            print(f"report: {write_report(folder, datasets[0])}")
+    for part, out_dir, ds in zip(study.parts, out_dirs, datasets, strict=True):
+        print(summary(ds, None, out_dir / part.name))
+    print(f"wall time {time.perf_counter() - start:.1f} s")
     return 0
 
 

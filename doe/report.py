@@ -1,10 +1,13 @@
-"""The study report: one self-contained HTML page (figures embedded) and the figures as PNG.
+"""The study report: one self-contained HTML page (figures embedded), its figures as PNG, and
+its two answers as tables (``main_effects.csv``, ``sobol_indices.csv``).
 
-``write_report(study_dir)`` reads ``study_dir/study.nc`` (and the base scene's pictures under
-``study_dir/base/``) and never re-runs a scene. The page leads with one computed sentence per
-headline metric saying which factor matters, then shows the evidence: design and runs, base scene,
-main effects, variance shares, interactions, Sobol or Morris indices, response distributions in
-the manner of the paper's Figs. 6-10, and provenance.
+``write_report(study_dir)`` reads ``study_dir/study.nc``, the sensitivity part's
+``study_dir/sobol/study.nc`` when the study has one, and the base scene's pictures under
+``study_dir/base/``; it never re-runs a scene. The page leads with one sentence per headline
+metric (the factors that matter, ranked, with direction and size in physical terms), then the
+evidence: design and runs, base scene, main effects, Sobol indices, variance shares,
+interactions, Morris screening, response distributions (the paper's Figs. 6-10), provenance.
+A section whose analysis does not apply to the study is left out, not printed empty.
 """
 
 from __future__ import annotations
@@ -13,9 +16,11 @@ import base64
 import html
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")  # files only, no display
 
@@ -25,54 +30,104 @@ import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 import xarray as xr  # noqa: E402
 
-from doe import analysis  # noqa: E402
+from doe import analysis, labels  # noqa: E402
+from doe.designs import SAMPLING  # noqa: E402
+from doe.study import SENSITIVITY_NAME  # noqa: E402
 
 FIGURE_DIR = "figures"
 REPORT_NAME = "report.html"
+MAIN_EFFECTS_CSV, SOBOL_CSV = "main_effects.csv", "sobol_indices.csv"
 DPI = 100
-SIGNIFICANT, BELOW_NOISE = "#1f5fa8", "#a0a0a0"
+VERDICT_COLOURS = {analysis.MATTERS: "#1f5fa8", analysis.SMALL: "#a0a0a0",
+                   analysis.BELOW_NOISE: "#a0a0a0", analysis.ALIASED: "#d9822b"}
 NEGLIGIBLE_INDEX = 0.01  # total Sobol indices below this are called negligible in the headline
+P_FLOOR = 1e-16  # below this a double's p-value is rounding: written "< 1e-16"
+# A run this many times slower than the median run carried the JIT's compile (or its cache load)
+COMPILE_FACTOR = 20
+# Histograms of the response distributions, in this order (the paper's Figs. 6-10)
+DISTRIBUTIONS = ("impact_x", "impact_velocity", "collision_z")
+# Plain numbers on log axes (0.1, 1, 300), not powers of ten: a reader compares them to a table
+PLAIN = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
 
 
-def write_report(study_dir: str | Path, ds: xr.Dataset | None = None) -> Path:
-    """Write ``study_dir/report.html`` and ``study_dir/figures/*.png``; return the HTML's path."""
+@dataclass
+class Analysis:
+    """Everything the sections read, computed once."""
+
+    ds: xr.Dataset
+    metrics: list[str]
+    sobol_ds: xr.Dataset | None  # the Saltelli sample: the sensitivity part, or the study itself
+    scales: dict[str, str]
+    effects: pd.DataFrame | None  # effects_on_scale's two tables (None: design without levels)
+    ranges: pd.DataFrame | None
+    sobol: pd.DataFrame  # sobol_table (empty without a Saltelli sample)
+
+
+def write_report(study_dir: str | Path, ds: xr.Dataset | None = None,
+                 sobol_ds: xr.Dataset | None = None) -> Path:
+    """Write ``study_dir/report.html``, ``figures/*.png`` and the two CSV tables; the HTML."""
     study_dir = Path(study_dir)
     ds = load_study(study_dir) if ds is None else ds
     if study_dir.is_file():  # given the study.nc itself: the report goes beside it
         study_dir = study_dir.parent
+    if sobol_ds is None and (study_dir / SENSITIVITY_NAME / "study.nc").is_file():
+        sobol_ds = load_study(study_dir / SENSITIVITY_NAME)
     figures = study_dir / FIGURE_DIR
     figures.mkdir(parents=True, exist_ok=True)
-    sns.set_theme(style="whitegrid", context="paper")
+    sns.set_theme(style="whitegrid", context="notebook")
     page = Page(figures)
-    metrics = analysis.metric_names(ds)
+    result = analyse(ds, sobol_ds)
+    write_tables(study_dir, result)
     sections: list[tuple[str, Callable[[], str]]] = [
-        ("At a glance", lambda: _glance(ds, metrics)),
-        ("Design and runs", lambda: _design_and_runs(ds)),
-        ("Base scene", lambda: _base_scene(study_dir, page)),
-        ("Main effects", lambda: _main_effects(ds, metrics, page)),
-        ("Variance shares", lambda: _variance_shares(ds, metrics, page)),
-        ("Interactions", lambda: _interactions(ds, metrics, page)),
-        ("Sobol indices", lambda: _sobol(ds, metrics, page)),
-        ("Morris screening", lambda: _morris(ds, metrics, page)),
-        ("Response distributions", lambda: _distributions(ds, page)),
+        ("At a glance", lambda: _glance(result)),
+        ("Design and runs", lambda: _design_and_runs(result)),
+        ("Base scene", lambda: _base_scene(study_dir)),
+        ("Main effects", lambda: _main_effects(result, page)),
+        ("Sobol indices", lambda: _sobol(result, page)),
+        ("Variance shares", lambda: _variance_shares(result, page)),
+        ("Interactions", lambda: _interactions(result, page)),
+        ("Morris screening", lambda: _morris(result, page)),
+        ("Response distributions", lambda: _distributions(result, page)),
         ("Provenance", lambda: _provenance(ds)),
     ]
-    body = "".join(f'<section id="{_slug(title)}"><h2>{title}</h2>{build()}</section>'
-                   for title, build in sections)
+    built = [(title, _try(build)) for title, build in sections]
+    built = [(title, body) for title, body in built if body]
+    body = "".join(f'<section id="{_slug(title)}"><h2>{title}</h2>{text}</section>'
+                   for title, text in built)
     out = study_dir / REPORT_NAME
-    out.write_text(_html_page(ds.attrs.get("name", study_dir.name), body), encoding="utf-8")
+    out.write_text(_html_page(ds.attrs.get("name", study_dir.name), [t for t, _ in built], body),
+                   encoding="utf-8")
     plt.close("all")
     return out
 
 
 def load_study(study_dir: Path) -> xr.Dataset:
-    """The study Dataset, through doe.load when the study layer provides it."""
     import doe
 
-    if hasattr(doe, "load"):
-        return doe.load(study_dir)
-    path = study_dir if study_dir.suffix == ".nc" else study_dir / "study.nc"
-    return xr.load_dataset(path)
+    return doe.load(study_dir)
+
+
+def analyse(ds: xr.Dataset, sobol_ds: xr.Dataset | None = None) -> Analysis:
+    metrics = analysis.metric_names(ds)
+    kind = analysis.design_type(ds)
+    if sobol_ds is None and kind == "sobol":
+        sobol_ds = ds
+    scales = analysis.metric_scales(ds, metrics)
+    effects = ranges = None
+    if kind not in ("sobol", "morris"):
+        effects, ranges = analysis.effects_on_scale(ds, scales)
+    sobol = (analysis.sobol_table(sobol_ds, scales) if sobol_ds is not None
+             else analysis.sobol_table(ds, {}))
+    return Analysis(ds, metrics, sobol_ds, scales, effects, ranges, sobol)
+
+
+def write_tables(study_dir: Path, result: Analysis) -> None:
+    """The two answers as tables a user loads with pandas (columns documented in the README)."""
+    if result.effects is not None:
+        columns = ["metric", "factor", "level", "mean", "ci_low", "ci_high", "scale", "units"]
+        result.effects[columns].to_csv(study_dir / MAIN_EFFECTS_CSV, index=False)
+    if len(result.sobol):
+        result.sobol.to_csv(study_dir / SOBOL_CSV, index=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -87,7 +142,8 @@ class Page:
 
     def figure(self, fig: plt.Figure, name: str, caption: str) -> str:
         path = self.figures / f"{name}.png"
-        fig.savefig(path, dpi=DPI, bbox_inches="tight")
+        # each figure lays itself out; bbox_inches="tight" would draw it twice (half the time)
+        fig.savefig(path, dpi=DPI)
         plt.close(fig)
         return _img(path.read_bytes(), caption)
 
@@ -111,11 +167,8 @@ def _table(frame: pd.DataFrame) -> str:
                          float_format=lambda v: f"{v:.4g}")
 
 
-def _html_page(name: str, body: str) -> str:
-    toc = "".join(f'<a href="#{_slug(t)}">{t}</a>' for t in (
-        "At a glance", "Design and runs", "Base scene", "Main effects", "Variance shares",
-        "Interactions", "Sobol indices", "Morris screening", "Response distributions",
-        "Provenance"))
+def _html_page(name: str, titles: list[str], body: str) -> str:
+    toc = "".join(f'<a href="#{_slug(t)}">{t}</a>' for t in titles)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <title>peen-doe report: {html.escape(name)}</title>
@@ -129,7 +182,7 @@ figure {{ margin: 1em 0; }} figcaption {{ color: #555; font-size: 0.9em; }}
 table.data {{ border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }}
 table.data th, table.data td {{ padding: 0.2em 0.6em; border-bottom: 1px solid #eee;
                                text-align: right; }}
-ul.glance li {{ margin: 0.3em 0; font-size: 1.05em; }}
+ul.glance li {{ margin: 0.4em 0; font-size: 1.05em; }}
 p.note {{ color: #666; font-style: italic; }}
 pre {{ background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }}
 </style></head><body>
@@ -139,142 +192,189 @@ pre {{ background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; 
 
 
 def _try(build: Callable[[], str]) -> str:
-    """A section whose analysis does not apply to this design says why instead of failing."""
+    """A section whose analysis does not apply to this study is left out ("")."""
     try:
         return build()
-    except analysis.NotApplicable as error:
-        return _note(str(error))
+    except analysis.NotApplicable:
+        return ""
 
 
 # ---------------------------------------------------------------------------------------------
-# At a glance: which factor matters, computed
+# Words: labels, numbers, sizes
 
 
-def headline_sentences(ds: xr.Dataset, metrics: list[str] | None = None) -> list[str]:
-    """One ranked sentence per metric, from the best measure the design supports.
+def _label(result: Analysis, metric: str) -> str:
+    return labels.metric_label(result.ds, metric)
 
-    Sobol studies rank by total index, Morris by mu*, orthogonal designs by variance share (on the
-    log scale when the metric is positive and the additive model fits it better there: less
-    variance left to unresolved interactions), other designs by the range of the level means.
-    """
-    metrics = analysis.metric_names(ds, metrics)
-    kind = analysis.design_type(ds)
-    if kind == "sobol":
-        return _sobol_sentences(analysis.sobol_indices(ds, metrics))
-    if kind == "morris":
-        return _morris_sentences(analysis.morris_indices(ds, metrics))
-    logged = analysis.log_metrics(ds, metrics)
-    both = metrics + [m for m in analysis.log_metric_names(logged) if m[6:] in metrics]
-    ranges = analysis.effect_ranges(logged, both)
-    try:
-        shares = analysis.anova(logged, both)
-    except analysis.NotApplicable:
-        return [_effect_sentence(m, ranges[ranges["metric"] == m], None) for m in metrics]
+
+def _factor(ds: xr.Dataset, factor: str) -> str:
+    spec = analysis.factor_specs(ds)[factor]
+    return labels.factor_label(spec.get("path", factor), factor, spec.get("units", ""))
+
+
+def _number(value: float) -> str:
+    return f"{value:.3g}"
+
+
+def _level(value: float) -> str:
+    return f"{value:g}"
+
+
+def _fold(ratio: float) -> str:
+    """Two significant figures, written out: 250, 44, 5.6."""
+    return f"{float(f'{ratio:.2g}'):g}"
+
+
+def _p_value(p: float) -> str:
+    return "" if not np.isfinite(p) else f"< {P_FLOOR:g}" if p < P_FLOOR else f"{p:.2g}"
+
+
+def _size(row: pd.Series, unit: str) -> str:
+    """How the metric moves across the factor, in physical terms: "rises about 250-fold from
+    d = 0.5 to 3.35 mm", "falls by 12 % from C_R = 0.1 to 0.9"."""
+    low, high = row["level_of_min"], row["level_of_max"]
+    factor_unit = "" if row["factor_units"] in ("", "1") else f" {row['factor_units']}"
+    rises = high > low
+    start, end = (low, high) if rises else (high, low)
+    span = f"from {row['factor']} = {_level(start)} to {_level(end)}{factor_unit}"
+    verb = "rises" if rises else "falls"
+    if row["direction"] == "non-monotonic":
+        verb, span = "varies", (f"across {row['factor']} (highest at {_level(high)}"
+                                f"{factor_unit})")
+    if row["scale"] == analysis.LOG:
+        ratio = 10.0 ** row["range"]
+        amount = f"about {_fold(ratio)}-fold" if ratio >= 2 else f"by {ratio - 1:.0%}"
+    else:
+        amount = f"by {_number(row['range'])} {unit} ({row['relative']:.0%} of the mean)"
+    return f"{verb} {amount} {span}"
+
+
+# ---------------------------------------------------------------------------------------------
+# At a glance: what matters, in words
+
+
+def headline_sentences(result: Analysis) -> list[str]:
+    """One sentence per headline metric: the factors that matter, ranked by their share of the
+    variance (ANOVA on the metric's scale, else the size of the effect), each with its direction
+    and size and its total Sobol index when there is one; then the rest, by verdict."""
+    if result.ranges is None:
+        return _sobol_sentences(result) if len(result.sobol) else _morris_sentences(result)
+    shares = _main_shares(result)
+    sobol = result.sobol.set_index(["metric", "factor"]) if len(result.sobol) else None
     sentences = []
-    for metric in metrics:
-        log = f"log10_{metric}"
-        if log in both and _unexplained(shares, log) < _unexplained(shares, metric):
-            text = _effect_sentence(log, ranges[ranges["metric"] == log], shares)
-            sentences.append(f"{metric} (log scale){text[len(log):]}")
-        else:
-            sentences.append(_effect_sentence(metric, ranges[ranges["metric"] == metric], shares))
+    for metric in result.metrics:
+        rows = result.ranges[result.ranges["metric"] == metric].copy()
+        rows["rank"] = [shares.get((metric, f), r) for f, r in zip(rows["factor"],
+                                                                    rows["relative"],
+                                                                    strict=True)]
+        rows = rows.sort_values("rank", ascending=False)
+        unit = labels.metric_units(result.ds, metric)
+        loud = rows[rows["verdict"] == analysis.MATTERS]
+        parts = []
+        for _, row in loud.iterrows():
+            index = ""
+            if sobol is not None and (metric, row["factor"]) in sobol.index:
+                st = sobol.loc[(metric, row["factor"])]
+                index = f" (ST {st['ST']:.2f})"
+            parts.append(_size(row, unit) + index)
+        lead = "; ".join(parts) if parts else "no factor matters"
+        rest = [f"{', '.join(_with_index(sobol, metric, group['factor']))}: {verdict}"
+                for verdict, group in
+                rows[rows["verdict"] != analysis.MATTERS].groupby("verdict", sort=False)]
+        scale = " (log scale)" if result.scales[metric] == analysis.LOG else ""
+        tail = f"; {'; '.join(rest)}" if rest else ""
+        noise = result.sobol.loc[result.sobol["metric"] == metric, "noise_share"]
+        if len(noise) and noise.iloc[0] >= NEGLIGIBLE_INDEX:
+            tail += (f"; replicate noise is {noise.iloc[0]:.2f} of the Sobol sample's variance "
+                     "(an ST below it is noise)")
+        sentences.append(f"{_label(result, metric)}{scale}: {lead}{tail}.")
     return sentences
 
 
-def _unexplained(shares: pd.DataFrame, metric: str) -> float:
-    """Share of variance the main effects leave to interactions and residual."""
-    rows = shares[shares["metric"] == metric]
-    left = rows["source"].str.contains(":") | (rows["source"] == analysis.RESIDUAL)
-    return float(rows.loc[left, "share"].sum())
+def _with_index(sobol: pd.DataFrame | None, metric: str, factors: pd.Series) -> list[str]:
+    """Factors with their total Sobol index, which the Saltelli sample separates from the
+    interactions an orthogonal array aliases with them."""
+    if sobol is None:
+        return list(factors)
+    return [f"{f} (ST {sobol.loc[(metric, f), 'ST']:.2f})" if (metric, f) in sobol.index else f
+            for f in factors]
 
 
-def _effect_sentence(metric: str, ranges: pd.DataFrame, shares: pd.DataFrame | None) -> str:
-    below = ranges["significant"].map(_below_noise).astype(bool)
-    aliased = ~below & ranges["above_residual"].map(_below_noise).astype(bool)
-    quiet, maybe = ranges.loc[below, "factor"].tolist(), ranges.loc[aliased, "factor"].tolist()
-    loud = ranges[~below & ~aliased]
-    if shares is not None:
-        table = shares[shares["metric"] == metric].set_index("source")
-        pairs = table[table.index.str.contains(":") & (table["p_value"] < 0.05)]
-        ranked = pd.concat([table.loc[loud["factor"], "share"], pairs["share"]]).sort_values(
-            ascending=False)
-        parts = [f"{source} {_percent(value)}" for source, value in ranked.items()]
-        lead = (f"{ranked.index[0]} explains {_percent(ranked.iloc[0])} of the variance"
-                if len(ranked) else "no factor stands out")
-        left = table["share"].get(analysis.RESIDUAL, 0.0)
-        if left >= 0.05:
-            parts.append(f"residual (unresolved interactions) {_percent(left)}")
-    else:
-        loud = loud.sort_values("range", ascending=False)
-        parts = [f"{f} ({_direction_word(d)}, {r:.3g}{_unit(u)})" for f, d, r, u in
-                 zip(loud["factor"], loud["direction"], loud["range"], loud["units"], strict=True)]
-        lead = (f"{parts[0]} moves it most across its levels" if parts
-                else "no factor stands out")
-    rest = f", then {', '.join(parts[1:])}" if len(parts) > 1 else ""
-    source = ranges["noise_source"].iloc[0] if len(ranges) else ""
-    noise = "replicate noise" if source == analysis.REPLICATE_NOISE else f"the noise ({source})"
-    tail = f"; {', '.join(quiet)} below {noise}" if quiet else ""
-    if maybe:
-        tail += (f"; {', '.join(maybe)} above noise but within the unresolved interactions "
-                 "(possibly aliases)")
-    return f"{metric}: {lead}{rest}{tail}."
-
-
-def _unit(units: str) -> str:
-    return "" if units in ("", "1") else f" {units}"
-
-
-def _percent(share: float) -> str:
-    return "<1%" if share < 0.005 else f"{share:.0%}"
-
-
-def _direction_word(direction: str) -> str:
-    return {"increasing": "rises", "decreasing": "falls"}.get(direction, direction)
-
-
-def _sobol_sentences(si: pd.DataFrame) -> list[str]:
-    out = []
-    for metric, group in si[si["index"] == "ST"].groupby("metric", sort=False):
-        group = group.sort_values("value", ascending=False)
-        zero = group["ci_low"] <= 0.0
-        small = ~zero & (group["value"] < NEGLIGIBLE_INDEX)
-        loud = [f"{f} {v:.2f} ± {c:.2f}" for f, v, c in
-                group.loc[~zero & ~small, ["factor", "value", "conf"]].values]
-        lead = (f"total Sobol index {loud[0]}" if loud else "no factor's index is above zero")
-        rest = f", then {', '.join(loud[1:])}" if len(loud) > 1 else ""
-        tail = (f"; {', '.join(group.loc[small, 'factor'])} below {NEGLIGIBLE_INDEX}"
-                if small.any() else "")
-        tail += (f"; {', '.join(group.loc[zero, 'factor'])} indistinguishable from zero"
-                 if zero.any() else "")
-        out.append(f"{metric}: {lead}{rest}{tail}.")
+def _main_shares(result: Analysis) -> dict[tuple[str, str], float]:
+    """(metric, factor) -> ANOVA share on the metric's scale; empty where ANOVA does not apply."""
+    out = {}
+    for metric, scale in result.scales.items():
+        scaled, name = analysis.on_scale(result.ds, metric, scale)
+        try:
+            table = analysis.anova(scaled, name)
+        except analysis.NotApplicable:
+            return {}
+        out.update({(metric, s): v for s, v in zip(table["source"], table["share"],
+                                                   strict=True)})
     return out
 
 
-def _morris_sentences(mi: pd.DataFrame) -> list[str]:
+def _sobol_sentences(result: Analysis) -> list[str]:
+    out = []
+    for metric, group in result.sobol.groupby("metric", sort=False):
+        group = group.sort_values("ST", ascending=False)
+        floor = max(group["noise_share"].iloc[0], 0) if group["noise_share"].notna().all() else 0
+        zero = group["ST"] - group["ST_conf"] <= max(floor, 0.0)
+        small = ~zero & (group["ST"] < NEGLIGIBLE_INDEX)
+        loud = [f"{f} {v:.2f} ± {c:.2f}" for f, v, c in
+                group.loc[~zero & ~small, ["factor", "ST", "ST_conf"]].values]
+        lead = f"total Sobol index {loud[0]}" if loud else "no factor's index is above zero"
+        rest = f", then {', '.join(loud[1:])}" if len(loud) > 1 else ""
+        tail = (f"; {', '.join(group.loc[small, 'factor'])} below {NEGLIGIBLE_INDEX}"
+                if small.any() else "")
+        tail += (f"; {', '.join(group.loc[zero, 'factor'])} indistinguishable from zero "
+                 "(or from replicate noise)" if zero.any() else "")
+        out.append(f"{_label(result, metric)}: {lead}{rest}{tail}.")
+    return out
+
+
+def _morris_sentences(result: Analysis) -> list[str]:
+    mi = analysis.morris_indices(result.ds, result.metrics)
     out = []
     for metric, group in mi.groupby("metric", sort=False):
         group = group.sort_values("mu_star", ascending=False)
         within = group["mu_star"] <= group["mu_star_conf"]
-        loud = [f"{f} mu* {m:.3g} {u}" for f, m, u in
-                group.loc[~within, ["factor", "mu_star", "units"]].values]
+        unit = labels.metric_units(result.ds, metric)
+        loud = [f"{f} mu* {m:.3g} {unit}" for f, m in
+                group.loc[~within, ["factor", "mu_star"]].values]
         lead = loud[0] if loud else "no factor's mu* stands above its interval"
         rest = f", then {', '.join(loud[1:])}" if len(loud) > 1 else ""
         tail = (f"; {', '.join(group.loc[within, 'factor'])} within their bootstrap interval "
                 "of zero" if within.any() else "")
-        out.append(f"{metric}: {lead}{rest}{tail}.")
+        out.append(f"{_label(result, metric)}: {lead}{rest}{tail}.")
     return out
 
 
-def _glance(ds: xr.Dataset, metrics: list[str]) -> str:
-    try:
-        sentences = headline_sentences(ds, metrics)
-    except analysis.NotApplicable as error:
-        return _note(f"no ranking: {error}")
-    items = "".join(f"<li>{html.escape(s)}</li>" for s in sentences)
-    return (f'<ul class="glance">{items}</ul>'
-            + _note("Shares are of the variance over the design; effects are called below noise "
-                    "when their range of level means is within what replicate noise alone "
-                    "produces at 95 % (studentized range)."))
+def _glance(result: Analysis) -> str:
+    items = "".join(f"<li>{html.escape(s)}</li>" for s in headline_sentences(result))
+    notes = []
+    resolved, reason = analysis.interactions_resolved(result.ds)
+    if result.ranges is not None and not resolved:
+        notes.append(f"What this design cannot resolve: {reason}; an effect marked "
+                     f"\"{analysis.ALIASED}\" may be such an interaction, not the factor"
+                     + (" (the Sobol indices' ST - S1 measures the interactions)."
+                        if len(result.sobol) else "."))
+    if result.ranges is not None:
+        notes.append(f"An effect \"{analysis.MATTERS}\" when its level means differ by at least "
+                     f"{analysis.PRACTICAL:.0%} of the metric's mean (on a log scale, by a factor "
+                     f"of {1 + analysis.PRACTICAL:g}) and stand out from replicate noise at 95 % "
+                     "(studentized range); "
+                     f"\"{analysis.SMALL}\": under "
+                     f"{analysis.PRACTICAL:.0%}, whatever its cause.")
+    if len(result.sobol):
+        notes.append("ST: the factor's total Sobol index, the share of the variance over the "
+                     "bounds it accounts for alone and in interactions (Sobol indices).")
+    defined = [f"{labels.metric_name(result.ds, m)}: {labels.metric_definition(result.ds, m)}"
+               for m in result.metrics
+               if labels.metric_definition(result.ds, m) != labels.metric_name(result.ds, m)]
+    if defined:
+        notes.append("The metrics, per run: " + "; ".join(defined) + ".")
+    return f'<ul class="glance">{items}</ul>' + "".join(f"<p>{html.escape(n)}</p>" for n in notes)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -282,29 +382,54 @@ def _glance(ds: xr.Dataset, metrics: list[str]) -> str:
 
 
 def run_summary(ds: xr.Dataset) -> dict[str, object]:
+    """Counts by status and the runs' own times: a run COMPILE_FACTOR times slower than the
+    median carried the JIT's compile (or the load of its cache), which is no run's cost."""
     status = pd.Series(ds["status"].values)
-    wall = ds["wall_time_s"].values if "wall_time_s" in ds else np.array([np.nan])
+    wall = pd.Series(ds["wall_time_s"].values if "wall_time_s" in ds else [np.nan]).dropna()
+    median = float(wall.median()) if len(wall) else np.nan
+    compiling = wall > COMPILE_FACTOR * median
     return {
         "runs": int(ds.sizes["run"]),
         "design points": int(pd.Series(ds["point"].values).nunique()),
         "replicates": ds.attrs.get("replicates", ""),
         **{f"status {k}": int(v) for k, v in status.value_counts().items()},
-        "total wall time (s)": float(np.nansum(wall)),
-        "mean wall time per run (s)": float(np.nanmean(wall)) if np.isfinite(wall).any() else "",
+        "time per run, median (ms)": round(1e3 * median, 2),
+        "runs' own time, total (s)": round(float(wall[~compiling].sum()), 2),
+        "runs that also compiled or loaded the kernel": int(compiling.sum()),
+        "their time, mostly the JIT's (s)": round(float(wall[compiling].sum()), 2),
     }
 
 
-def _design_and_runs(ds: xr.Dataset) -> str:
+def _design_and_runs(result: Analysis) -> str:
+    parts = [_design_part(result.ds, "Main design")]
+    if result.sobol_ds is not None and result.sobol_ds is not result.ds:
+        parts.append(_design_part(result.sobol_ds, "Sensitivity part (Saltelli sample for the "
+                                  f"Sobol indices, in {SENSITIVITY_NAME}/)"))
+    outliers = analysis.outlying_runs(result.ds)
+    if len(outliers):
+        parts += [f"<p><b>Outlying replicates</b>: {len(outliers)} runs lie more than 20 robust "
+                  "standard deviations from their own point's replicates. They are kept in the "
+                  "analysis, where they inflate the replicate noise of their metric; check them "
+                  "(a solver problem is likelier than noise):</p>",
+                  _table(outliers.assign(metric=[_label(result, m) for m in outliers["metric"]]))]
+    return "".join(parts)
+
+
+def _design_part(ds: xr.Dataset, title: str) -> str:
     spec = analysis.design_spec(ds)
+    study = json.loads(ds.attrs.get("study", "{}"))
+    sampled = spec.get("type") in SAMPLING  # these draw from the bounds, not the levels
     factors = pd.DataFrame([
-        {"factor": name, "path": f.get("path", ""), "units": f.get("units", ""),
-         "levels or bounds": ", ".join(f"{v:g}" for v in (f.get("levels") or f.get("bounds")
-                                                         or []))}
+        {"factor": _factor(ds, name), "scene key": f.get("path", ""),
+         "bounds" if sampled else "levels": ", ".join(
+             f"{v:g}" for v in ((f.get("bounds") if sampled else f.get("levels")) or []))}
         for name, f in analysis.factor_specs(ds).items()
     ])
     summary = pd.DataFrame(list(run_summary(ds).items()), columns=["", "value"])
     design = html.escape(", ".join(f"{k}: {v}" for k, v in spec.items()))
-    parts = [f"<p><b>Design</b>: {design}</p>", _table(factors), _table(summary)]
+    base = html.escape(json.dumps(study.get("base", {})))
+    parts = [f"<h3>{html.escape(title)}</h3><p><b>Design</b>: {design}; <b>base scene</b>: "
+             f"{base}</p>", _table(factors), _table(summary)]
     status = pd.Series(ds["status"].values)
     bad = status != "success"
     if bad.any():
@@ -315,20 +440,11 @@ def _design_and_runs(ds: xr.Dataset) -> str:
                   "analysis; max_time runs are kept):</p>", _table(counted)]
     else:
         parts.append("<p>Every run succeeded.</p>")
-    outliers = analysis.outlying_runs(ds)
-    if len(outliers):
-        parts += [f"<p><b>Outlying replicates</b>: {len(outliers)} runs lie more than 20 robust "
-                  "standard deviations from their own point's replicates. They are kept in the "
-                  "analysis, where they inflate the replicate noise of their metric; check them "
-                  "(a solver problem is likelier than noise):</p>", _table(outliers)]
     return "".join(parts)
 
 
-def _base_scene(study_dir: Path, page: Page) -> str:
+def _base_scene(study_dir: Path) -> str:
     pictures = sorted((study_dir / "base").glob("*.png"))
-    if not pictures:
-        return _note("No base scene pictures: the runner writes them under base/ (the paper's "
-                     "Figs. 2-5) when the study runs its base scene with trajectories and events.")
     return "".join(_img(p.read_bytes(), f"base scene: {p.stem.replace('_', ' ')}")
                    for p in pictures)
 
@@ -357,97 +473,232 @@ def _provenance(ds: xr.Dataset) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Main effects, variance shares, interactions
+# Main effects
 
 
-def main_effects_figure(effects: pd.DataFrame, ranges: pd.DataFrame) -> plt.Figure:
-    """Metrics as rows, factors as columns, one y-scale per row: the eye compares factors."""
-    significant = ranges.set_index(["metric", "factor"])["significant"]
-    grid = sns.FacetGrid(effects, row="metric", col="factor", sharex=False, sharey="row",
-                         height=2.1, aspect=1.25, margin_titles=True)
-
-    def draw(data: pd.DataFrame, **_: object) -> None:
-        key = (data["metric"].iloc[0], data["factor"].iloc[0])
-        colour = BELOW_NOISE if _below_noise(significant.get(key)) else SIGNIFICANT
-        plt.errorbar(data["level"], data["mean"], marker="o", color=colour, capsize=3,
-                     yerr=[data["mean"] - data["ci_low"], data["ci_high"] - data["mean"]])
-
-    grid.map_dataframe(draw)
-    grid.set_titles(row_template="{row_name}", col_template="{col_name}")
-    for factor, ax in zip(grid.col_names, grid.axes[-1], strict=True):
-        ax.set_xlabel(f"{factor} [{_units(effects, factor)}]")
-    for metric, ax in zip(grid.row_names, grid.axes[:, 0], strict=True):
-        units = effects.loc[effects["metric"] == metric, "units"].iloc[0]
-        ax.set_ylabel(f"mean [{units}]")
-    return grid.figure
-
-
-def _below_noise(flag: object) -> bool:
-    """True only when the effect was tested and found below noise (not when noise is unknown)."""
-    return flag is not pd.NA and flag is not None and not bool(flag)
-
-
-def _units(effects: pd.DataFrame, factor: str) -> str:
-    return effects.loc[effects["factor"] == factor, "factor_units"].iloc[0]
-
-
-def _main_effects(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
-    effects = analysis.main_effects(ds, metrics)
-    ranges = analysis.effect_ranges(ds, metrics, effects=effects)
-    fig = main_effects_figure(effects, ranges)
-    caption = ("Mean of each metric at each level of each factor, 95 % intervals from the "
-               f"{effects['noise_source'].iloc[0]}; grey: the factor's effect is below noise.")
-    binned = effects["binned"].any()
-    table = ranges[["metric", "factor", "range", "units", "direction", "noise", "verdict"]]
-    return (page.figure(fig, "main_effects", caption)
-            + (_note("Continuous factors are grouped in quantile bins.") if binned else "")
-            + "<p>Range of the level means against the range noise alone would give:</p>"
-            + _table(table))
-
-
-def shares_figure(table: pd.DataFrame, metrics: list[str]) -> plt.Figure:
-    """Heat map of variance shares, metric x source, in %."""
-    shares = table.pivot(index="metric", columns="source", values="share") * 100
-    shares = shares[list(dict.fromkeys(table["source"]))].loc[metrics]
-    fig, ax = plt.subplots(figsize=(1.1 * shares.shape[1] + 3, 0.55 * len(metrics) + 1.5))
-    sns.heatmap(shares, annot=True, fmt=".0f", cmap="Blues", vmin=0, vmax=100, ax=ax,
-                cbar_kws={"label": "% of variance"})
-    ax.set(xlabel="", ylabel="")
+def main_effects_figure(result: Analysis) -> plt.Figure:
+    """Metrics as rows (each on its scale, log axes labelled in the metric's unit), factors as
+    columns; each panel coloured by its verdict, which it also names."""
+    effects, ranges = result.effects, result.ranges.set_index(["metric", "factor"])
+    factors = analysis.factor_names(result.ds)
+    fig, axes = plt.subplots(len(result.metrics), len(factors), squeeze=False, sharey="row",
+                             figsize=(3.0 * len(factors) + 1, 2.5 * len(result.metrics)))
+    for i, metric in enumerate(result.metrics):
+        for j, factor in enumerate(factors):
+            ax = axes[i, j]
+            data = effects[(effects["metric"] == metric) & (effects["factor"] == factor)]
+            verdict = ranges.loc[(metric, factor), "verdict"]
+            colour = VERDICT_COLOURS[verdict]
+            ax.fill_between(data["level"], data["ci_low"], data["ci_high"], color=colour,
+                            alpha=0.25, lw=0)
+            ax.errorbar(data["level"], data["mean"], marker="o", ms=4, color=colour, capsize=4,
+                        elinewidth=1.5, ls="--" if verdict == analysis.ALIASED else "-",
+                        yerr=[data["mean"] - data["ci_low"], data["ci_high"] - data["mean"]])
+            ax.set_title(verdict, fontsize=9, color=colour, loc="right")
+            if i == len(result.metrics) - 1:
+                ax.set_xlabel(_factor(result.ds, factor))
+        log = result.scales[metric] == analysis.LOG
+        if log:
+            _plain_log_axis(axes[i, 0])
+        axes[i, 0].text(0, 1.2, _label(result, metric) + (", log scale" if log else ""),
+                        fontsize=11, fontweight="bold", transform=axes[i, 0].transAxes)
+        axes[i, 0].set_ylabel(labels.metric_units(result.ds, metric))
+    fig.subplots_adjust(hspace=0.6, wspace=0.08, left=0.06, right=0.99, top=0.95, bottom=0.06)
     return fig
 
 
-def _variance_shares(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
-    def build() -> str:
-        table = analysis.anova(ds, metrics)
-        caption = ("Share of each metric's variance over the design explained by each factor "
-                   "(sums of squares of the level means); residual: interactions the design does "
-                   "not resolve; replicate noise: scatter between replicates.")
-        columns = ["metric", "source", "sum_sq", "df", "F", "p_value", "share"]
-        parts = [page.figure(shares_figure(table, metrics), "variance_shares", caption)]
-        logged = analysis.log_metrics(ds, metrics)
-        logs = analysis.log_metric_names(logged)
-        if logs:
-            log_table = analysis.anova(logged, logs)
-            parts.append(page.figure(
-                shares_figure(log_table, logs), "variance_shares_log",
-                "The same on a log10 scale, where multiplicative effects (energy ~ d^3 v^2) add "
-                "up: a residual that shrinks here was multiplicative structure, not noise."))
-            table = pd.concat([table, log_table], ignore_index=True)
-        return "".join(parts) + ("<details><summary>ANOVA table</summary>"
-                                 + _table(table[columns]) + "</details>")
-
-    return _try(build)
+def _plain_log_axis(ax: plt.Axes) -> None:
+    """A log y axis with plain numbers; one spanning less than a decade gets evenly spaced
+    round ticks instead of the decades' (of which it would show one or none)."""
+    ax.set_yscale("log")
+    low, high = ax.get_ylim()
+    if np.log10(high / low) < 1:
+        ax.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=4))
+    ax.yaxis.set_major_formatter(PLAIN)
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 
 
-def _interactions(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
-    resolved, reason = analysis.interactions_resolved(ds)
+def _main_effects(result: Analysis, page: Page) -> str:
+    if result.effects is None:
+        return ""
+    effects, ranges = result.effects, result.ranges
+    half = (effects["ci_high"] - effects["ci_low"]) / 2 / effects["mean"].abs()
+    logs = [labels.metric_name(result.ds, m) for m, s in result.scales.items()
+            if s == analysis.LOG]
+    caption = (f"Mean of each metric at each level of each factor, 95 % intervals (bars and band) "
+               f"from the {effects['noise_source'].iloc[0]}: median half-width "
+               f"{np.nanmedian(half):.1%} of the level mean, so most are within the markers. "
+               + (f"Log scale (geometric means) for {', '.join(logs)}: the additive model fits "
+                  "better there (see Variance shares). " if logs else "")
+               + "Colour: the effect's verdict (blue matters, grey "
+               "below replicate noise or too small to matter, orange dashed not separable from "
+               "interactions).")
+    shown = ranges.assign(
+        metric=[_label(result, m) for m in ranges["metric"]],
+        change=[_size(row, labels.metric_units(result.ds, row["metric"]))
+                for _, row in ranges.iterrows()],
+        size=[f"x{1 + v:.3g}" if scale == analysis.LOG else f"{v:.1%}"
+              for v, scale in zip(ranges["relative"], ranges["scale"], strict=True)])
+    table = shown[["metric", "factor", "scale", "change", "size", "verdict"]]
+    return (page.figure(main_effects_figure(result), "main_effects", caption)
+            + (_note("Continuous factors are grouped in quantile bins.")
+               if effects["binned"].any() else "")
+            + f"<p>Each effect's size and verdict (size: the level means' spread as a share of "
+            f"the mean, or on a log scale their ratio; it matters from "
+            f"{analysis.PRACTICAL:.0%}, a ratio of {1 + analysis.PRACTICAL:g}); the level "
+            f"means are {MAIN_EFFECTS_CSV}.</p>"
+            + _table(table))
+
+
+# ---------------------------------------------------------------------------------------------
+# Sobol indices
+
+
+def sobol_figure(result: Analysis) -> plt.Figure:
+    """S1 and ST per factor with their 95 % bootstrap intervals, one panel per metric, and the
+    replicate noise's share of the variance as a dashed line: an ST below it is noise."""
+    si = result.sobol
+    metrics = list(dict.fromkeys(si["metric"]))
+    columns = min(len(metrics), 3)
+    rows = -(-len(metrics) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 3.8 * rows), squeeze=False,
+                             sharey=True)
+    for ax in axes.flat[len(metrics):]:
+        ax.set_visible(False)
+    for ax, metric in zip(axes.flat, metrics, strict=False):
+        data = si[si["metric"] == metric]
+        x = np.arange(len(data))
+        ax.bar(x - 0.2, data["S1"], 0.4, yerr=data["S1_conf"], capsize=3, color="#7fa7d4",
+               label="first order S1")
+        ax.bar(x + 0.2, data["ST"], 0.4, yerr=data["ST_conf"], capsize=3, color="#1f5fa8",
+               label="total ST")
+        noise = data["noise_share"].iloc[0]
+        scale = ", log scale" if data["scale"].iloc[0] == analysis.LOG else ""
+        title = _label(result, metric) + scale
+        if np.isfinite(noise):
+            ax.axhline(noise, color="#d9822b", ls="--", lw=1.2, label="replicate noise")
+            title += f"\nreplicate noise {noise:.2g} of the variance"
+        ax.set_xticks(x, data["factor"])
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_ylim(-0.05, 1.2)
+        ax.set_title(title, fontsize=11)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("Sobol index")
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=3, frameon=False,
+               bbox_to_anchor=(0.5, 0.0))
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
+def _sobol(result: Analysis, page: Page) -> str:
+    si = result.sobol
+    if not len(si):
+        return ""
+    sobol_ds = result.sobol_ds
+    n = int(si["n_base"].min())
+    replicates = int(sobol_ds.attrs.get("replicates", 1))
+    widths = si.assign(width=2 * si[["S1_conf", "ST_conf"]].max(axis=1)).groupby(
+        "metric", sort=False)["width"].max()
+    base = json.loads(sobol_ds.attrs.get("study", "{}")).get("base", {})
+    caption = (f"First-order (S1) and total (ST) Sobol indices from SALib's Saltelli sample, "
+               f"{n} base samples over the bounds, {replicates} replicate(s) per point "
+               "averaged, 95 % bootstrap intervals. Dashed: the share of the variance that is "
+               "replicate noise (pooled within-point variance over the replicates); every ST "
+               "carries about that much, so an index below it is noise, not sensitivity.")
+    parts = [page.figure(sobol_figure(result), "sobol_indices", caption)]
+    if sobol_ds is not result.ds:
+        parts.append(_note(f"The Sobol runs' scene: {json.dumps(base)} (the main design's: "
+                           f"{json.dumps(json.loads(result.ds.attrs['study']).get('base', {}))})"
+                           "."))
+    parts.append("<p>Widest 95 % interval per metric (2 x SALib's half-width): "
+                 + ", ".join(f"{labels.metric_name(result.ds, m)} {w:.3f}"
+                             for m, w in widths.items()) + f". The table is {SOBOL_CSV}.</p>")
+    shown = si.assign(metric=[_label(result, m) for m in si["metric"]])
+    parts.append(_table(shown.drop(columns=["n_base"]).round(3)))
+    if result.ranges is not None:
+        parts.append(_beside(result))
+    return "".join(parts)
+
+
+def _beside(result: Analysis) -> str:
+    """The orthogonal array's main-effect shares beside S1, where they estimate the same."""
+    try:
+        table = analysis.shares_beside_indices(result.ds, result.sobol)
+    except analysis.NotApplicable:
+        return ""
+    comparable = table[table["comparable"]]
+    if not len(comparable):
+        return _note("No metric is additive enough on its scale for the array's shares and the "
+                     "first-order indices to estimate the same thing.")
+    verdicts = []
+    for metric, group in comparable.groupby("metric", sort=False):
+        agree = "agree" if group["agree"].all() else (
+            "differ for " + ", ".join(group.loc[~group["agree"].astype(bool), "factor"]))
+        verdicts.append(f"{labels.metric_name(result.ds, metric)}: {agree}")
+    left = sorted(set(table["metric"]) - set(comparable["metric"]))
+    shown = comparable.assign(metric=[_label(result, m) for m in comparable["metric"]],
+                              agree=comparable["agree"].map({True: "yes", False: "no"}))
+    shown = shown.drop(columns=["comparable"]).round(3)
+    return ("<h3>Orthogonal array against Sobol</h3><p>Where the additive model holds on the "
+            "metric's scale (the array's residual at most 10 %, the S1 summing to 0.9 or more), "
+            "the array's main-effect shares (replicate noise taken out) and the first-order "
+            "indices estimate the same thing; they agree when within the larger of S1's "
+            "interval and 0.05: " + html.escape("; ".join(verdicts)) + ". "
+            + (html.escape("Not comparable (interactions): " + ", ".join(
+                labels.metric_name(result.ds, m) for m in left) + ". ") if left else "")
+            + "The array's levels are not a uniform sample of the bounds, so close rather than "
+            "equal is expected.</p>" + _table(shown))
+
+
+# ---------------------------------------------------------------------------------------------
+# Variance shares, interactions
+
+
+def shares_figure(table: pd.DataFrame, rows: list[str]) -> plt.Figure:
+    """Heat map of variance shares, metric x source, in %."""
+    shares = table.pivot(index="metric", columns="source", values="share") * 100
+    shares = shares[list(dict.fromkeys(table["source"]))].loc[rows]
+    fig, ax = plt.subplots(figsize=(1.1 * shares.shape[1] + 4, 0.6 * len(rows) + 1.5))
+    sns.heatmap(shares, annot=True, fmt=".0f", cmap="Blues", vmin=0, vmax=100, ax=ax,
+                cbar_kws={"label": "% of variance"})
+    ax.set(xlabel="", ylabel="")
+    fig.tight_layout()
+    return fig
+
+
+def _variance_shares(result: Analysis, page: Page) -> str:
+    frames = []
+    for metric, scale in result.scales.items():
+        scaled, name = analysis.on_scale(result.ds, metric, scale)
+        table = analysis.anova(scaled, name)
+        table["metric"] = _label(result, metric) + (" (log)" if scale == analysis.LOG else "")
+        frames.append(table)
+    table = pd.concat(frames, ignore_index=True)
+    caption = ("Share of each metric's variance over the design explained by each factor, each "
+               "metric on its scale (sums of squares of the level means); residual: "
+               "interactions the design does not resolve; replicate noise: scatter between "
+               "replicates.")
+    shown = table.assign(F=table["F"].map(lambda f: "" if np.isnan(f) else f"{f:.3g}"),
+                         p_value=table["p_value"].map(_p_value),
+                         share=table["share"].map(lambda v: f"{v:.2%}"))
+    columns = ["metric", "source", "sum_sq", "df", "F", "p_value", "share"]
+    return (page.figure(shares_figure(table, list(dict.fromkeys(table["metric"]))),
+                        "variance_shares", caption)
+            + "<details><summary>ANOVA table</summary>" + _table(shown[columns])
+            + "</details>")
+
+
+def _interactions(result: Analysis, page: Page) -> str:
+    ds, metrics = result.ds, result.metrics
+    resolved, _ = analysis.interactions_resolved(ds)
     if not resolved:
-        return _note(f"Two-factor interactions are not shown: {reason}.")
+        return ""
     cells = analysis.interactions(ds, metrics)
     shares = analysis.anova(ds, metrics, interactions=True)
     pairs = shares[shares["source"].str.contains(":")]
     top = (pairs.sort_values("share", ascending=False).groupby("metric", sort=False).head(3))
-    fig, axes = plt.subplots(len(metrics), 3, figsize=(11, 2.6 * len(metrics)), squeeze=False)
+    fig, axes = plt.subplots(len(metrics), 3, figsize=(13, 3.2 * len(metrics)), squeeze=False)
     for row, metric in enumerate(metrics):
         chosen = top[top["metric"] == metric]
         for col, ax in enumerate(axes[row]):
@@ -459,16 +710,14 @@ def _interactions(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
                          & (cells["factor_b"] == b)]
             colours = dict(zip(sorted(data["level_b"].unique()), sns.color_palette(
                 "viridis", data["level_b"].nunique()), strict=True))
-            sns.lineplot(data=data, x="level_a", y="mean", hue="level_b", marker="o",
-                         palette=colours, errorbar=None, ax=ax, legend="full")
             for level, group in data.groupby("level_b"):
                 spread = [group["mean"] - group["ci_low"], group["ci_high"] - group["mean"]]
-                ax.errorbar(group["level_a"], group["mean"], yerr=spread, fmt="none", capsize=2,
-                            color=colours[level])
+                ax.errorbar(group["level_a"], group["mean"], yerr=spread, marker="o", capsize=2,
+                            color=colours[level], label=f"{level:g}")
             p = chosen["p_value"].iloc[col]
-            ax.set(xlabel=a, ylabel=metric if col == 0 else "",
+            ax.set(xlabel=_factor(ds, a), ylabel=_label(result, metric) if col == 0 else "",
                    title=f"{a} x {b}: {chosen['share'].iloc[col]:.1%} of variance"
-                   + (f", p = {p:.2g}" if np.isfinite(p) else ""))
+                   + (f", p {_p_value(p)}" if np.isfinite(p) else ""))
             ax.legend(title=b, fontsize="x-small", title_fontsize="x-small")
     fig.tight_layout()
     caption = ("Interaction plots of the three strongest pairs per metric, 95 % intervals from "
@@ -478,136 +727,89 @@ def _interactions(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Sobol and Morris
+# Morris
 
 
-def sobol_figure(si: pd.DataFrame) -> plt.Figure:
-    """S1 and ST per factor with their bootstrap intervals, one panel per metric."""
-    main = si[si["index"].isin(["S1", "ST"])]
-    metrics = list(dict.fromkeys(main["metric"]))
-    fig, axes = plt.subplots(1, len(metrics), figsize=(3.4 * len(metrics), 3.2), squeeze=False,
-                             sharey=True)
-    for ax, metric in zip(axes[0], metrics, strict=True):
-        data = main[main["metric"] == metric]
-        sns.barplot(data=data, x="factor", y="value", hue="index", ax=ax, errorbar=None,
-                    palette=["#7fa7d4", SIGNIFICANT], legend=ax is axes[0, 0])
-        bars = list(ax.containers)  # snapshot: errorbar() adds containers of its own
-        for container, (_, group) in zip(bars, data.groupby("index", sort=False),
-                                         strict=True):
-            centres = [bar.get_x() + bar.get_width() / 2 for bar in container]
-            ax.errorbar(centres, group["value"], yerr=group["conf"], fmt="none", color="k",
-                        capsize=3)
-        ax.set(title=metric, xlabel="", ylabel="Sobol index")
-        ax.axhline(0, color="k", lw=0.6)
-    return fig
-
-
-def sobol_convergence_figure(conv: pd.DataFrame) -> plt.Figure:
-    data = conv[conv["index"] == "ST"]
-    metrics = list(dict.fromkeys(data["metric"]))
-    factors = list(dict.fromkeys(data["factor"]))
-    fig, axes = plt.subplots(1, len(metrics), figsize=(3.4 * len(metrics), 3.0), squeeze=False,
-                             sharey=True)
-    for ax, metric in zip(axes[0], metrics, strict=True):
-        sub = data[data["metric"] == metric]
-        colours = dict(zip(factors, sns.color_palette(n_colors=len(factors)), strict=True))
-        sns.lineplot(data=sub, x="n_base", y="value", hue="factor", marker="o", ax=ax,
-                     palette=colours, legend=ax is axes[0, -1])
-        for factor, group in sub.groupby("factor"):
-            ax.fill_between(group["n_base"], group["ci_low"], group["ci_high"], alpha=0.15,
-                            color=colours[factor])
-        ax.set_xscale("log", base=2)
-        ax.set_ylim(-0.2, 1.3)  # indices live in [0, 1]; early bands would swamp the scale
-        ax.set(title=metric, xlabel="base samples", ylabel="ST")
-    if axes[0, -1].get_legend():
-        sns.move_legend(axes[0, -1], "upper left", bbox_to_anchor=(1, 1))
-    return fig
-
-
-def _sobol(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
-    if analysis.design_type(ds) != "sobol":
-        return _note("Not a sobol study: run a `sobol` design for Sobol indices.")
-
-    def build() -> str:
-        si = analysis.sobol_indices(ds, metrics)
-        conv = analysis.sobol_convergence(ds, metrics)
-        notes = si[si["note"] != ""][["metric", "index", "factor", "factor_b", "note"]]
-        n = int(si["n_base"].min())
-        single = int(ds.attrs.get("replicates", 1)) == 1
-        caveat = _note(
-            "One replicate per point: run-to-run noise (the nozzle sampling) enters every total "
-            "index, so a factor that does nothing still gets ST of about the noise's share of "
-            "the variance; a replicated study tells the two apart.") if single else ""
-        return (caveat + page.figure(sobol_figure(si), "sobol_indices",
-                            f"First-order (S1) and total (ST) Sobol indices, {n} base samples, "
-                            "95 % bootstrap intervals; replicates averaged per point.")
-                + page.figure(sobol_convergence_figure(conv), "sobol_convergence",
-                              "Total indices against the number of base samples: converged "
-                              "when the bands stop shrinking around a level.")
-                + (_table(notes) if len(notes) else "")
-                + "<details><summary>All indices</summary>"
-                + _table(si.drop(columns=["note"])) + "</details>")
-
-    return _try(build)
-
-
-def _morris(ds: xr.Dataset, metrics: list[str], page: Page) -> str:
+def _morris(result: Analysis, page: Page) -> str:
+    ds, metrics = result.ds, result.metrics
     if analysis.design_type(ds) != "morris":
-        return _note("Not a morris study: run a `morris` design for elementary-effect screening.")
-
-    def build() -> str:
-        mi = analysis.morris_indices(ds, metrics)
-        fig, axes = plt.subplots(1, len(metrics), figsize=(3.4 * len(metrics), 3.2),
-                                 squeeze=False)
-        for ax, metric in zip(axes[0], metrics, strict=True):
-            data = mi[mi["metric"] == metric]
-            sns.scatterplot(data=data, x="mu_star", y="sigma", ax=ax, color=SIGNIFICANT)
-            ax.errorbar(data["mu_star"], data["sigma"], xerr=data["mu_star_conf"], fmt="none",
-                        color=BELOW_NOISE)
-            for _, row in data.iterrows():
-                ax.annotate(row["factor"], (row["mu_star"], row["sigma"]), fontsize=8,
-                            xytext=(3, 3), textcoords="offset points")
-            ax.set(title=metric, xlabel=f"mu* [{data['units'].iloc[0]}]", ylabel="sigma")
-        caption = ("Morris screening: mu* (effect across the factor's range) against sigma "
-                   "(nonlinearity and interactions), with mu*'s bootstrap interval.")
-        return page.figure(fig, "morris", caption) + _table(mi)
-
-    return _try(build)
+        return ""
+    mi = analysis.morris_indices(ds, metrics)
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8), squeeze=False)
+    for ax, metric in zip(axes[0], metrics, strict=True):
+        data = mi[mi["metric"] == metric]
+        ax.errorbar(data["mu_star"], data["sigma"], xerr=data["mu_star_conf"], fmt="o",
+                    color=VERDICT_COLOURS[analysis.MATTERS], ecolor="#a0a0a0")
+        for _, row in data.iterrows():
+            ax.annotate(row["factor"], (row["mu_star"], row["sigma"]), fontsize=9,
+                        xytext=(3, 3), textcoords="offset points")
+        ax.set(title=labels.metric_name(ds, metric),
+               xlabel=f"mu* [{labels.metric_units(ds, metric)}]", ylabel="sigma")
+    fig.tight_layout()
+    caption = ("Morris screening: mu* (effect across the factor's range) against sigma "
+               "(nonlinearity and interactions), with mu*'s bootstrap interval.")
+    return page.figure(fig, "morris", caption) + _table(mi)
 
 
 # ---------------------------------------------------------------------------------------------
 # Response distributions (the paper's Figs. 6-10)
 
 
-def distributions_figure(ds: xr.Dataset, histograms: list[str]) -> plt.Figure:
-    """Rows: factors; columns: histograms; one line per level (mean histogram per run)."""
-    factors = analysis.factor_names(ds)
-    fig, axes = plt.subplots(len(factors), len(histograms), squeeze=False,
-                             figsize=(3.1 * len(histograms), 2.3 * len(factors)))
-    for col, name in enumerate(histograms):
+def _distribution_factors(result: Analysis) -> list[str]:
+    """The factors that matter for some headline metric (all of them without a verdict)."""
+    factors = analysis.factor_names(result.ds)
+    if result.ranges is None:
+        return factors
+    loud = set(result.ranges.loc[result.ranges["verdict"] == analysis.MATTERS, "factor"])
+    return [f for f in factors if f in loud] or factors
+
+
+def distributions_figure(ds: xr.Dataset, histograms: list[str], factors: list[str]
+                         ) -> plt.Figure:
+    """Rows: histograms; columns: factors; one step line per level (mean histogram per run)."""
+    fig, axes = plt.subplots(len(histograms), len(factors), squeeze=False,
+                             figsize=(4.6 * len(factors), 3.4 * len(histograms)))
+    for row, name in enumerate(histograms):
         table = analysis.response_distributions(ds, name)
         hist = ds[name]
-        for row, factor in enumerate(factors):
+        quantity = hist.attrs.get("quantity", name)
+        for col, factor in enumerate(factors):
             ax = axes[row, col]
-            sns.lineplot(data=table[table["factor"] == factor], x="bin", y="value", hue="level",
-                         palette="viridis", ax=ax, legend=col == len(histograms) - 1)
-            ax.set(xlabel=f"{hist.attrs.get('quantity', name)} [{hist.attrs.get('units', '')}]",
-                   ylabel=f"{hist.attrs.get('weight', '')} per run",
-                   title=f"{name} by {factor}")
-            if ax.get_legend():
-                ax.legend(title=factor, fontsize="x-small", title_fontsize="x-small",
-                          loc="upper left", bbox_to_anchor=(1, 1))
-            ax.xaxis.label.set_size("x-small")
-            ax.yaxis.label.set_size("x-small")
-    fig.tight_layout()
+            data = table[table["factor"] == factor]
+            levels = sorted(data["level"].unique())
+            colours = sns.color_palette("viridis", len(levels))
+            units = analysis.units(ds, factor)
+            units = "" if units in ("", "1") else f" {units}"
+            for level, colour in zip(levels, colours, strict=True):
+                one = data[data["level"] == level]
+                ax.step(one["bin"], one["value"], where="mid", color=colour, lw=1.4,
+                        label=f"{level:g}{units}")
+            ax.set(xlabel=f"{quantity} [{hist.attrs.get('units', '')}]",
+                   ylabel=f"{hist.attrs.get('weight', '')} per run" if col == 0 else "",
+                   title=f"{quantity} by {labels.factor_name(_path(ds, factor), factor)}")
+            ax.title.set_size(10)
+            if row == 0:  # the levels' colours are the same down a column
+                ax.legend(title=factor, fontsize=8, title_fontsize=8)
+    fig.subplots_adjust(hspace=0.4, wspace=0.15, left=0.06, right=0.99, top=0.96, bottom=0.07)
     return fig
 
 
-def _distributions(ds: xr.Dataset, page: Page) -> str:
-    histograms = analysis.histogram_names(ds)
+def _path(ds: xr.Dataset, factor: str) -> str:
+    return analysis.factor_specs(ds)[factor].get("path", factor)
+
+
+def _distributions(result: Analysis, page: Page) -> str:
+    present = analysis.histogram_names(result.ds)
+    histograms = [h for h in DISTRIBUTIONS if h in present] or present[:3]
     if not histograms:
-        return _note("The study holds no histograms.")
-    caption = ("Each run's histogram averaged over the runs at each level of each factor (as in "
-               "the paper's Figs. 6-10): energy to the plate and plate impacts by position, "
-               "shot-shot collisions by position, height and axial velocity.")
-    return page.figure(distributions_figure(ds, histograms), "response_distributions", caption)
+        return ""
+    factors = _distribution_factors(result)
+    left = [f for f in analysis.factor_names(result.ds) if f not in factors]
+    caption = ("Each run's histogram averaged over the runs at each level of a factor (as in "
+               "the paper's Figs. 6-10), for the factors that matter"
+               + (f" ({', '.join(left)} matter for no headline metric: left out)" if left else "")
+               + ". A level's curve mixes the other factors' levels that the design pairs with "
+               "it, so a curve with several peaks may show another factor's levels (the "
+               "impact velocity's peaks by shot diameter are the exit velocity's five levels).")
+    return page.figure(distributions_figure(result.ds, histograms, factors),
+                       "response_distributions", caption)

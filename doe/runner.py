@@ -396,6 +396,7 @@ def run_study(
     model: Callable | None = None,
     progress: str | None = None,
     retry_failed: bool = False,
+    base_figures: bool = True,
 ) -> xr.Dataset:
     """Run every run of a study not stored yet, then gather them into ``<out>/<name>/study.nc``.
 
@@ -403,7 +404,8 @@ def run_study(
     "dask" (with ``scheduler``, a cluster's address) or "dask-local". ``model`` replaces
     ``solver.simulate`` (then the base scene's figures are skipped). ``progress``: "bar",
     "lines", "off", or None to choose by whether stderr is a terminal. ``retry_failed`` reruns
-    stored failures.
+    stored failures. ``base_figures`` False skips the base scene's figures (a study's
+    sensitivity part shares its main part's).
     """
     if not isinstance(study, Study):
         study = load_study(study)
@@ -423,7 +425,8 @@ def run_study(
     meter = Progress(len(keys), len(keys) - len(pending), progress, study.name)
     meter.note(f"{study.name}: {len(keys)} runs, {len(keys) - len(pending)} already stored, "
                f"{len(pending)} to compute ({executor}, {workers} workers) -> {folder}")
-    figures = None if custom else partial(write_base_figures, study, folder / "base")
+    figures = (None if custom or not base_figures else
+               partial(write_base_figures, study, folder / "base"))
     try:
         for run, record in execute(list(pending.values()), model, workers, scheduler, figures):
             if run is None:  # the figures' outcome

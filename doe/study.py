@@ -43,7 +43,11 @@ EXAMPLE = "studies/table2.yaml"  # the study file error messages point at
 SCENE_TOP_KEYS = frozenset(path.split(".")[0] for path in SCHEMA)
 
 
-STUDY_KEYS = ("name", "base", "factors", "design", "replicates", "seed")
+STUDY_KEYS = ("name", "base", "factors", "design", "replicates", "seed", "sensitivity")
+# A study's optional second design over the same factors (e.g. a Sobol sample beside an
+# orthogonal array), run into results/<name>/<SENSITIVITY_NAME>/ with its own run store.
+SENSITIVITY_KEYS = ("design", "replicates", "seed", "base")
+SENSITIVITY_NAME = "sobol"
 FACTOR_KEYS = ("path", "levels", "bounds")
 # Scene keys that fix the histograms' bins: runs varying them would not stack into one dataset.
 BIN_KEYS = ("plate.half_width_mm", "outputs.bins", "outputs.velocity_max_m_s",
@@ -91,6 +95,12 @@ class Study:
     path: str | None  # the study file, if any
     runs: tuple[Run, ...]
     warnings: tuple[str, ...] = ()  # likely unit slips, each warned once at load
+    sensitivity: Study | None = None  # the second design, a study of its own (same factors)
+
+    @property
+    def parts(self) -> tuple[Study, ...]:
+        """The study and its sensitivity part, if any: each run by ``run_study`` in turn."""
+        return (self,) if self.sensitivity is None else (self, self.sensitivity)
 
     @property
     def paths(self) -> dict[str, str]:
@@ -113,7 +123,7 @@ class Study:
                 entry["bounds"] = list(f.bounds)
             entry["units"] = f.units
             factors[f.name] = entry
-        return {
+        spec = {
             "name": self.name,
             "base": self.base,
             "factors": factors,
@@ -121,6 +131,10 @@ class Study:
             "replicates": self.replicates,
             "seed": self.seed,
         }
+        if self.sensitivity is not None:
+            part = self.sensitivity.spec
+            spec["sensitivity"] = {k: part[k] for k in ("design", "replicates", "seed", "base")}
+        return spec
 
     def base_scene(self, assignments: Mapping[str, Any] | None = None) -> dict:
         """The base scene, normalised, with the study seed and any dotted paths set."""
@@ -198,10 +212,46 @@ def _load(raw: dict, sha256: str | None, path: str | None) -> Study:
     runs = _runs(values, points.sweep, factors, base_source, replicates, seed)
     if sha256 is None:
         spec = {"name": name, "base": base, "factors": raw.get("factors"),
-                "design": dict(design_spec), "replicates": replicates, "seed": seed}
+                "design": dict(design_spec), "replicates": replicates, "seed": seed,
+                "sensitivity": raw.get("sensitivity")}
         sha256 = hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
+    sensitivity = (None if raw.get("sensitivity") is None else
+                   _sensitivity(raw["sensitivity"], raw, base, seed, sha256, path))
     return Study(name, base, tuple(factors), design, options, replicates, seed, sha256, path,
-                 tuple(runs), tuple(notes))
+                 tuple(runs), tuple(notes), sensitivity)
+
+
+def _sensitivity(spec: Any, raw: dict, base: dict, seed: int, sha256: str,
+                 path: str | None) -> Study:
+    """The sensitivity part: the same factors under a second design (bounds default to the
+    levels' range), with its own replicates, seed and base overrides; named SENSITIVITY_NAME so
+    that it runs into results/<name>/sobol/ (its own dataset and run store)."""
+    field = "study.sensitivity"
+    if not isinstance(spec, Mapping) or "design" not in spec:
+        raise StudyError(f"{field}: must be a mapping with a 'design' (e.g. {{type: sobol, N: "
+                         "512}) and optional replicates, seed, base")
+    _check_keys(spec, SENSITIVITY_KEYS, field)
+    overrides = spec.get("base") or {}
+    if not isinstance(overrides, Mapping):
+        raise StudyError(f"{field}.base: must be a mapping (scene keys overriding study.base)")
+    part = {"name": SENSITIVITY_NAME, "base": _merged(base, overrides),
+            "factors": raw.get("factors"), "design": spec["design"],
+            "replicates": spec.get("replicates", 1), "seed": spec.get("seed", seed)}
+    try:  # _load, not load_study: the main part already warned of the base's unit slips
+        return _load(part, sha256, path)
+    except StudyError as error:
+        raise StudyError(str(error).replace("study.", f"{field}.", 1)) from None
+
+
+def _merged(base: Mapping, overrides: Mapping) -> dict:
+    """``base`` with ``overrides`` merged in, section by section."""
+    out = copy.deepcopy(dict(base))
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 def _read(study: Mapping | str | Path) -> tuple[dict, str | None, str | None]:

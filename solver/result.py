@@ -30,6 +30,28 @@ METRICS: dict[str, tuple[str, str]] = {
     "shot_steps": ("1", "shot-steps integrated (shots in flight summed over steps)"),
 }
 
+# One short human name per metric, used with its unit wherever a person reads it (figures,
+# tables, sentences: doe/labels.py); METRICS' long name is its definition.
+LABELS: dict[str, str] = {
+    "shots": "shots emitted",
+    "plate_impacts": "plate impacts",
+    "first_impacts": "shots reaching the plate",
+    "never_reached": "shots never reaching the plate",
+    "resting_contacts": "resting contacts",
+    "shot_collisions": "shot-shot collisions",
+    "energy_to_plate_J": "energy to the plate",
+    "energy_per_impact_J": "energy per impact",
+    "energy_per_shot_J": "energy per shot",
+    "first_impact_velocity_m_s": "first-impact velocity",
+    "impact_velocity_m_s": "impact velocity",
+    "impact_velocity_max_m_s": "largest impact velocity",
+    "impact_spread_mm": "impact spread",
+    "collision_height_mm": "collision height",
+    "simulated_time_s": "simulated time",
+    "steps": "time steps",
+    "shot_steps": "shot-steps",
+}
+
 # Means over events a run may not have (no impacts, no collisions): NaN there is an honest
 # "undefined", not a failure; any other non-finite metric is one.
 UNDEFINED_WHEN_EMPTY = frozenset({"first_impact_velocity_m_s", "impact_velocity_m_s",

@@ -1,6 +1,7 @@
 # The paper's design of experiments (Table 2): 5 factors at 5 levels on the L25 orthogonal
 # array, each point replicated 16 times with independent nozzle sampling so that main effects
-# carry confidence intervals (400 runs of 250 shots). Run it with:
+# carry confidence intervals (400 runs of 250 shots); and, in `sensitivity`, a Saltelli sample
+# over the same ranges for Sobol indices (results/table2/sobol/). Run both with:
 #   peen-doe run studies/table2.yaml
 study:
   name: table2
@@ -22,3 +23,12 @@ study:
   design: {type: orthogonal_array}   # pydoe's Taguchi L25(5^6), first 5 columns
   replicates: 16
   seed: 2026
+  # The second design: the same factors over their levels' range (SALib's Saltelli sample,
+  # N (k + 2) = 1792 points), each point replicated so that the replicate noise is measured
+  # beside the indices (a replicate costs a quarter of a new point, which builds its own flow
+  # table). Its base overrides the study's base: fewer shots, no histograms. N = 256 keeps the
+  # main job near 20 s; its intervals are up to 0.3 wide, 0.05 needs N = 8192 (README).
+  sensitivity:
+    design: {type: sobol, N: 256, calc_second_order: false}
+    replicates: 2
+    base: {shots: 100, outputs: {histograms: false}}

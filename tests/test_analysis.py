@@ -412,3 +412,95 @@ def test_a_runaway_replicate_is_listed_not_dropped():
     found = analysis.outlying_runs(runaway)
     assert found[["point", "replicate"]].values.tolist() == [[1, 1]]
     assert analysis.main_effects(runaway, "y")["n"].sum() == clean.sizes["run"] * 5
+
+
+# ---------------------------------------------------------------------------------------------
+# The main job's two answers (main effects, Sobol indices) through the command line, as tables
+
+
+def table2_two_answers(scene: dict) -> dict[str, float]:
+    """Known answers on Table 2's factors: energy additive in d, C_R, v_n (D, H idle), and
+    Ishigami on (d, H, C_R) as collisions, plus seeded noise of sd ISHIGAMI_NOISE."""
+    d, H = scene["shot"]["diameter_mm"], scene["nozzle"]["standoff_mm"]
+    C_R = scene["plate"]["restitution"]
+    energy = table2_additive(d, scene["nozzle"]["diameter_mm"], H, C_R,
+                             scene["nozzle"]["exit_velocity_m_s"])["energy_to_plate_J"]
+    noise = ISHIGAMI_NOISE * np.random.default_rng(scene["seed"]).standard_normal()
+    return {"energy_to_plate_J": energy,
+            "shot_collisions": ishigami_on_scene(d, H, C_R)["y"] + noise}
+
+
+ISHIGAMI_NOISE = 0.5
+ISHIGAMI_VARIANCE = 1 / 2 + 7**2 / 8 + 0.1 * np.pi**4 / 5 + 0.1**2 * np.pi**8 / 18
+
+
+def test_main_job_writes_both_answers_as_tables(tmp_path):
+    import yaml
+
+    from doe import cli
+    spec = {"name": "both", "base": {"dimension": 2, "shots": 5}, "factors": TABLE2_FACTORS,
+            "design": {"type": "orthogonal_array"}, "replicates": 1, "seed": 4,
+            "sensitivity": {"design": {"type": "sobol", "N": 256, "calc_second_order": False},
+                            "replicates": 2}}
+    path = tmp_path / "both.yaml"
+    path.write_text(yaml.safe_dump({"study": spec}))
+    assert cli.main(["run", str(path), "--workers", "1", "--out", str(tmp_path), "--progress",
+                     "off", "--model", "test_analysis:table2_two_answers"]) == 0
+    folder = tmp_path / "both"
+
+    effects = pd.read_csv(folder / "main_effects.csv")
+    assert list(effects.columns[:6]) == ["metric", "factor", "level", "mean", "ci_low", "ci_high"]
+    energy = effects[effects["metric"] == "energy_to_plate_J"].set_index(["factor", "level"])
+    levels = {f: spec["levels"] for f, spec in TABLE2_FACTORS.items()}
+    grand = sum(np.mean([f(v) for v in levels[k]]) for k, f in TABLE2_EFFECTS.items())
+    for factor, f in TABLE2_EFFECTS.items():
+        others = grand - np.mean([f(v) for v in levels[factor]])
+        for level in levels[factor]:
+            assert energy.loc[(factor, level), "mean"] == pytest.approx(f(level) + others)
+
+    si = pd.read_csv(folder / "sobol_indices.csv")
+    assert list(si.columns[:6]) == ["metric", "factor", "S1", "S1_conf", "ST", "ST_conf"]
+    collisions = si[si["metric"] == "shot_collisions"].set_index("factor")
+    truth = {"d": "x1", "H": "x2", "C_R": "x3"}
+    for index in ("S1", "ST"):
+        analytic = {"S1": ISHIGAMI_S1, "ST": ISHIGAMI_ST}[index]
+        for factor, x in truth.items():
+            row = collisions.loc[factor]
+            assert abs(row[index] - analytic[x]) <= row[f"{index}_conf"], (index, factor)
+    # the replicate noise's share of the point means' variance: sd^2 / 2 replicates over it
+    noise = collisions["noise_share"].iloc[0]
+    assert noise == pytest.approx(ISHIGAMI_NOISE**2 / 2 / (ISHIGAMI_VARIANCE
+                                                         + ISHIGAMI_NOISE**2 / 2), rel=0.3)
+    for idle in ("D", "v_n"):  # no first-order index; a total index of the noise alone
+        assert abs(collisions.loc[idle, "S1"]) <= collisions.loc[idle, "S1_conf"]
+        assert abs(collisions.loc[idle, "ST"] - noise) <= collisions.loc[idle, "ST_conf"]
+    assert (folder / "sobol" / "study.nc").is_file()
+    assert doe_load_name(folder) == "both"  # doe.load of the study folder: the main design
+
+
+def doe_load_name(folder) -> str:
+    import doe
+
+    return doe.load(folder).attrs["name"]
+
+
+def test_an_aliased_or_multiplicative_effect_never_passes_for_a_real_one():
+    # energy-like: multiplicative in a and b. On the linear scale the L25 aliases the a x b
+    # interaction onto the idle c, d, e; on the log scale, chosen from the data, it is additive.
+    multiplicative = make_dataset(
+        l25(L25_LEVELS), lambda r: {"y": (1 + r["a"]) ** 3 * (1 + r["b"]) ** 2},
+        replicates=3, noise=0.01, design_attr={"type": "orthogonal_array"})
+    assert analysis.metric_scales(multiplicative) == {"y": analysis.LOG}
+    _, ranges = analysis.effects_on_scale(multiplicative)
+    verdicts = ranges.set_index("factor")["verdict"]
+    assert (verdicts[["a", "b"]] == analysis.MATTERS).all()
+    assert not (verdicts[["c", "d", "e"]] == analysis.MATTERS).any()
+    # a pure interaction no scale removes: the idle factors it aliases onto are flagged
+    interaction = make_dataset(
+        l25(L25_LEVELS), lambda r: {"y": 10 + 3 * (r["a"] - 2) * (r["b"] - 2) + r["a"]},
+        replicates=3, noise=0.05, design_attr={"type": "orthogonal_array"})
+    assert analysis.metric_scales(interaction) == {"y": analysis.LINEAR}
+    _, ranges = analysis.effects_on_scale(interaction)
+    verdicts = ranges.set_index("factor")["verdict"]
+    assert not (verdicts[["c", "d", "e"]] == analysis.MATTERS).any()
+    assert (verdicts[["c", "d", "e"]] == analysis.ALIASED).any()

@@ -17,9 +17,10 @@ from solver.result import Histogram
 
 EDGES = np.linspace(-50.0, 50.0, 11)
 CENTRES = 0.5 * (EDGES[1:] + EDGES[:-1])
+# A replicated full factorial without a Saltelli sample: no Sobol or Morris sections.
 SECTIONS = ["At a glance", "Design and runs", "Base scene", "Main effects", "Variance shares",
-            "Interactions", "Sobol indices", "Morris screening", "Response distributions",
-            "Provenance"]
+            "Interactions", "Response distributions", "Provenance"]
+ABSENT = ["Sobol indices", "Morris screening"]
 # A 1x1 transparent PNG, standing in for the runner's base scene pictures.
 PNG = bytes.fromhex("89504e470d0a1a0a0000000d49484452000000010000000108060000001f15c489"
                     "0000000d49444154789c6360000002000154a24f5d0000000049454e44ae426082")
@@ -56,6 +57,8 @@ def test_report_holds_every_section_and_embedded_figures(tmp_path):
     page = out.read_text()
     for title in SECTIONS:
         assert f"<h2>{title}</h2>" in page, title
+    for title in ABSENT:  # what does not apply is left out, not printed empty
+        assert title not in page, title
     images = re.findall(r'<img src="data:image/png;base64,', page)
     assert len(images) >= 5  # base picture, main effects, shares, interactions, distributions
     assert "boom: synthetic failure" in page  # the failed run's message is shown
@@ -65,20 +68,27 @@ def test_report_holds_every_section_and_embedded_figures(tmp_path):
     # ranked, computed lead sentence: d leads energy, H is below noise
     glance = page.split("<h2>At a glance</h2>")[1].split("</section>")[0]
     # energy ~ d^3 v^2 is additive on a log scale: the sentence says it chose that scale
-    assert re.search(r"energy_to_plate_J \(log scale\): d explains \d+%", glance)
-    assert "H below replicate noise" in glance
+    assert re.search(r"energy to the plate \[J\] \(log scale\): rises about [\d.]+-fold from "
+                     r"d = 0.5 to 2 mm", glance)
+    assert "H: below replicate noise" in glance
 
 
 def test_headline_sentences_rank_factors(tmp_path):
     ds = make_dataset(full_factorial({"d": [0.5, 1.18, 2.0], "v_n": [17.78, 27.78],
                                       "H": [90.0, 150.0]}), jet, replicates=2, noise=0.05)
-    sentences = report.headline_sentences(ds, ["energy_to_plate_J", "plate_impacts"])
-    assert sentences[0].startswith("energy_to_plate_J (log scale): d explains")
-    assert ", then v_n" in sentences[0] and "H below replicate noise" in sentences[0]
+    energy = report.headline_sentences(report.analyse(ds))[0]
+    assert energy.startswith("energy to the plate [J] (log scale): rises about")
+    assert energy.index("from d =") < energy.index("from v_n =")  # d^3 before v^2
+    assert "H: below replicate noise" in energy
     constant = make_dataset(full_factorial({"d": [0.5, 2.0], "H": [90.0, 150.0]}),
                             lambda r: {"plate_impacts": 300.0}, replicates=2)
-    assert report.headline_sentences(constant) == [
-        "plate_impacts: no factor stands out; d, H below replicate noise."]
+    assert report.headline_sentences(report.analyse(constant)) == [
+        "plate impacts [J]: no factor matters; d, H: below replicate noise."]  # synthetic unit
+
+
+def test_p_values_below_the_float_floor_are_written_as_such():
+    assert report._p_value(0.0) == "< 1e-16"
+    assert report._p_value(0.0123) == "0.012"
 
 
 def test_sobol_report_shows_indices_and_convergence(tmp_path):
@@ -86,12 +96,13 @@ def test_sobol_report_shows_indices_and_convergence(tmp_path):
     study = tmp_path / "sobol"
     study.mkdir()
     page = report.write_report(study, ds=ds).read_text()
-    assert "sobol_indices" in page or (study / "figures" / "sobol_indices.png").exists()
-    assert (study / "figures" / "sobol_convergence.png").exists()
-    assert "No base scene pictures" in page
-    assert "Two-factor interactions are not shown" in page
+    assert (study / "figures" / "sobol_indices.png").exists()
+    for title in ("Base scene", "Interactions", "Morris screening", "Main effects"):
+        assert f"<h2>{title}</h2>" not in page, title
     glance = page.split("<h2>At a glance</h2>")[1]
-    assert "y: total Sobol index x1" in glance
+    assert "y [J]: total Sobol index x1" in glance
+    table = pd.read_csv(study / "sobol_indices.csv")
+    assert list(table.columns[:6]) == ["metric", "factor", "S1", "S1_conf", "ST", "ST_conf"]
 
 
 @pytest.mark.parametrize("columns", [["d"]])
@@ -99,7 +110,7 @@ def test_report_of_a_one_factor_study(tmp_path, columns):
     ds = make_dataset(pd.DataFrame({"d": [0.5, 1.0, 2.0]}), lambda r: {"shot_collisions": r["d"]},
                       replicates=2, noise=0.1)
     page = report.write_report(tmp_path / "one", ds=ds).read_text()
-    assert "shot_collisions: d explains" in page
+    assert "shot-shot collisions [J]: rises" in page  # the synthetic dataset's unit
 
 
 # ---------------------------------------------------------------------------------------------
@@ -131,16 +142,15 @@ def test_run_command_writes_the_report_and_report_rewrites_it(tmp_path, capsys):
                      "--model", "test_report:jet_model"]) == 0
     html_path = out / "cli_tiny" / "report.html"
     first = html_path.read_text()
-    assert "energy_to_plate_J (log scale): d explains" in first
-    assert "H below replicate noise" in first
+    assert "energy to the plate [J] (log scale): rises" in first
+    assert "H: below replicate noise" in first
     html_path.unlink()
     assert cli.main(["report", str(out / "cli_tiny")]) == 0
     assert "report:" in capsys.readouterr().out
     page = html_path.read_text()
-    for title in SECTIONS:
-        assert f"<h2>{title}</h2>" in page, title
-    assert "collision_vz by d" in page or (out / "cli_tiny" / "figures" /
-                                           "response_distributions.png").exists()
+    for title in SECTIONS:  # a function model draws no base scene: that section is left out
+        assert (f"<h2>{title}</h2>" in page) == (title != "Base scene"), title
+    assert (out / "cli_tiny" / "figures" / "response_distributions.png").exists()
 
 
 def test_report_command_names_a_missing_study(tmp_path, capsys):

@@ -156,3 +156,31 @@ def test_missing_and_broken_files(tmp_path):
     broken.write_text("study: [unclosed")
     with pytest.raises(StudyError, match="not valid YAML"):
         load_study(broken)
+
+
+def test_a_sensitivity_part_is_a_second_design_over_the_same_factors():
+    table2 = load_study(STUDIES / "table2.yaml")
+    part = table2.sensitivity
+    assert table2.parts == (table2, part) and part.name == "sobol"
+    assert part.design == "sobol" and part.replicates == 2
+    assert [f.name for f in part.factors] == [f.name for f in table2.factors]
+    assert part.factors[0].bounds == (0.5, 3.35)  # the levels' range
+    assert part.points == part.options["N"] * (len(part.factors) + 2)
+    scene = part.runs[0].scene
+    assert scene["shots"] == 100 and scene["outputs"]["histograms"] is False  # overrides
+    assert scene["nozzle"]["rate_shots_s"] == pytest.approx(1951.5, abs=1)  # kept from base
+    assert part.sha256 == table2.sha256 and table2.spec["sensitivity"]["replicates"] == 2
+    assert load_study(STUDIES / "table2_oat.yaml").parts == (load_study(
+        STUDIES / "table2_oat.yaml"),)  # single-design studies are unchanged
+
+
+@pytest.mark.parametrize("sensitivity, field", [
+    ({"design": {"type": "sobol", "N": 100}}, "study.sensitivity.design.N:"),
+    ({"design": {"type": "sobol", "N": 8}, "replicates": 0}, "study.sensitivity.replicates:"),
+    ({"design": {"type": "sobol", "N": 8}, "shots": 3}, "study.sensitivity.shots:"),
+    ({"design": {"type": "sobol", "N": 8}, "base": {"shots": 0}}, "study.sensitivity.base:"),
+    ({"replicates": 2}, "study.sensitivity:"),
+])
+def test_sensitivity_errors_name_the_field(tiny_study, sensitivity, field):
+    tiny_study["sensitivity"] = sensitivity
+    assert error_of(tiny_study).startswith(field)
