@@ -397,6 +397,8 @@ def _residual_mean_squares(ds: xr.Dataset, metrics: list[str]) -> dict[str, tupl
 
 def _direction(group: pd.DataFrame) -> str:
     """'increasing', 'decreasing' or 'non-monotonic' in the factor, from the rank correlation."""
+    if group["mean"].nunique() == 1:  # an idle factor in an exact model: no rank correlation
+        return "flat"
     rho = stats.spearmanr(group["level"], group["mean"]).statistic if len(group) > 2 else (
         np.sign(group["mean"].iloc[-1] - group["mean"].iloc[0]))
     if np.isnan(rho):
