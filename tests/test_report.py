@@ -156,3 +156,15 @@ def test_run_command_writes_the_report_and_report_rewrites_it(tmp_path, capsys):
 def test_report_command_names_a_missing_study(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path / "nothing")]) == 2
     assert "no study dataset" in capsys.readouterr().err
+
+
+def test_per_run_times_leave_the_jit_compile_out():
+    ds = make_dataset(full_factorial({"d": [0.5, 1.0, 2.0]}), lambda r: {"y": r["d"]},
+                      replicates=4)
+    wall = np.full(ds.sizes["run"], 0.003)
+    wall[0] = 94.7  # the first run of a cold process compiles the kernel
+    ds["wall_time_s"] = ("run", wall)
+    summary = report.run_summary(ds)
+    assert summary["time per run, median (ms)"] == 3.0
+    assert summary["runs that also compiled or loaded the kernel"] == 1
+    assert summary["runs' own time, total (s)"] == pytest.approx(0.003 * 11, abs=0.01)
