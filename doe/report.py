@@ -607,6 +607,12 @@ def _sobol(result: Analysis, page: Page) -> str:
                "replicate noise (pooled within-point variance over the replicates); every ST "
                "carries about that much, so an index below it is noise, not sensitivity.")
     parts = [page.figure(sobol_figure(result), "sobol_indices", caption)]
+    if replicates == 1:
+        parts.insert(0, _note(
+            "One replicate per point: the run-to-run noise (the nozzle sampling) is not measured "
+            "and enters every total index, so a factor that does nothing still gets an ST of "
+            "about the noise's share of the variance; replicate the points (a study's "
+            "replicates) to tell the two apart."))
     if sobol_ds is not result.ds:
         parts.append(_note(f"The Sobol runs' scene: {json.dumps(base)} (the main design's: "
                            f"{json.dumps(json.loads(result.ds.attrs['study']).get('base', {}))})"
