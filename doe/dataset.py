@@ -40,6 +40,16 @@ class DatasetError(InputError, FileNotFoundError):
     FileNotFoundError too, as before it had its own class."""
 
 
+def _file_mode() -> int:
+    """What open() would give a new file: 0666 less the process's umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+FILE_MODE = _file_mode()
+
+
 def atomic_write(path: Path, data: bytes, durable: bool = True) -> None:
     """Write a file so that it is either absent, the old one, or complete (rename over it).
 
@@ -51,6 +61,7 @@ def atomic_write(path: Path, data: bytes, durable: bool = True) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(handle, FILE_MODE)  # mkstemp's 0600 would hide results from other users
         with os.fdopen(handle, "wb") as file:
             file.write(data)
             if durable:

@@ -116,3 +116,15 @@ def test_one_at_a_time_names_the_sweep(tmp_path, tiny_study):
                    progress="off")
     assert list(ds["sweep"].values[::2]) == ["d"] * 3 + ["H"] * 3
     xr.testing.assert_identical(doe.load(tmp_path / "tiny"), ds)
+
+
+def test_atomic_write_gives_the_mode_of_a_plain_new_file(tmp_path):
+    """Results written through a temporary file get open()'s mode, not mkstemp's 0600."""
+    import os
+
+    from doe.dataset import atomic_write
+
+    plain = tmp_path / "plain"
+    plain.write_bytes(b"x")
+    atomic_write(tmp_path / "atomic", b"x", durable=False)
+    assert os.stat(tmp_path / "atomic").st_mode == os.stat(plain).st_mode
