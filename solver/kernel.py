@@ -174,7 +174,7 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters):
     counters[M.MAX_REYNOLDS] = max_reynolds
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def to_instant(kin, k, t, h, p, flow, drag, counters):
     """Drift velocity -> instantaneous velocity of shot k at drift time t (it is there).
 
@@ -204,7 +204,7 @@ def to_instant(kin, k, t, h, p, flow, drag, counters):
     kin[k, VZ] = vz + az * lived
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def from_instant(kin, tag, k, t, h, p, flow, drag, counters):
     """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
     the kick of the remaining time at the contact point, so a contact costs no order."""
@@ -266,7 +266,7 @@ def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, con
     return t0 + pair_time_of_impact(dx, dy, dz, ux, uy, uz, contact)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fast, n_fast,
              grid):
     """Queue the next plate contact of shots first..last-1, and their contacts with other shots,
@@ -349,7 +349,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
                             push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def plate_impact(kin, tag, i, t, p, counters, hist, ranges, impact_log):
     """Shot i reaches the plate at time t: restitution, or rest below the rebound speed."""
     kin[i, Z] = p.radius  # on the plate exactly: no centre below d/2 beyond round-off
@@ -455,7 +455,9 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
             waiting[count] = i
             emitted[count] = tag[i, SHOT]
             count += 1
-    waiting = waiting[np.argsort(emitted)]  # in emission order
+    # in emission order (unique numbers: any sort gives this order; mergesort, as reorder's,
+    # compiles one sort instead of two)
+    waiting = waiting[np.argsort(emitted, kind="mergesort")]
     blocked = False
     for i in waiting:
         if blocked:  # an earlier shot waits past this step: so does this one
@@ -573,7 +575,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         span = h - start_time
         cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
-        n_fast = 0
+        n_fast = np.int64(0)  # not the literal 0: callees typed on it would compile twice
         all_pairs = contacts is not None and n <= contacts.all_pairs_max
         if all_pairs:
             for i in range(n):

@@ -68,6 +68,8 @@ def histogram_ranges(half_width: float, velocity_max: float, height_max: float) 
     ])
 
 
+# Its callers pass the row as np.int64(ROW): a bare constant is a numba literal, and each
+# literal argument compiles a specialisation of its own (six, for one function).
 @nb.njit(cache=True)
 def add_to_histogram(hist: np.ndarray, ranges: np.ndarray, row: int, value: float,
                      weight: float, counters: np.ndarray) -> None:
@@ -99,9 +101,9 @@ def record_impact(counters, hist, ranges, log, shot, t, x, y, z, vx, vy, vz, mas
     if resting:
         counters[RESTING] += 1.0
     if hist is not None:
-        add_to_histogram(hist, ranges, IMPACT_X, x * 1e3, 1.0, counters)
-        add_to_histogram(hist, ranges, IMPACT_VELOCITY, speed_n, 1.0, counters)
-        add_to_histogram(hist, ranges, IMPACT_ENERGY_X, x * 1e3, transferred, counters)
+        add_to_histogram(hist, ranges, np.int64(IMPACT_X), x * 1e3, 1.0, counters)
+        add_to_histogram(hist, ranges, np.int64(IMPACT_VELOCITY), speed_n, 1.0, counters)
+        add_to_histogram(hist, ranges, np.int64(IMPACT_ENERGY_X), x * 1e3, transferred, counters)
     if log is not None:
         ke = 0.5 * mass * (vx * vx + vy * vy + vz * vz)
         log.append((float(shot), t, x, y, z, vx, vy, vz, ke, transferred,
@@ -115,10 +117,10 @@ def record_collision(counters, hist, ranges, log, t, x, y, z, shot_i, shot_j,
     counters[COLLISIONS] += 1.0
     counters[SUM_COLLISION_Z] += z
     if hist is not None:
-        add_to_histogram(hist, ranges, COLLISION_X, x * 1e3, 1.0, counters)
-        add_to_histogram(hist, ranges, COLLISION_Z, z * 1e3, 1.0, counters)
-        add_to_histogram(hist, ranges, COLLISION_VZ, vzi, 1.0, counters)
-        add_to_histogram(hist, ranges, COLLISION_VZ, vzj, 1.0, counters)
+        add_to_histogram(hist, ranges, np.int64(COLLISION_X), x * 1e3, 1.0, counters)
+        add_to_histogram(hist, ranges, np.int64(COLLISION_Z), z * 1e3, 1.0, counters)
+        add_to_histogram(hist, ranges, np.int64(COLLISION_VZ), vzi, 1.0, counters)
+        add_to_histogram(hist, ranges, np.int64(COLLISION_VZ), vzj, 1.0, counters)
     if log is not None:
         log.append((t, x, y, z, float(shot_i), float(shot_j), vxi, vyi, vzi, vxj, vyj, vzj))
 

@@ -25,8 +25,10 @@ def new_queue(capacity: int):
 def grow(times: np.ndarray, ints: np.ndarray):
     bigger_t = np.empty(2 * times.size)
     bigger_i = np.empty((2 * times.size, 4), dtype=np.int64)
-    bigger_t[: times.size] = times
-    bigger_i[: times.size] = ints
+    for k in range(times.size):  # loops, not slice assignment: its shape-mismatch error
+        bigger_t[k] = times[k]  # message alone took 4 s of CPU to compile (string formatting)
+        for c in range(4):
+            bigger_i[k, c] = ints[k, c]
     return bigger_t, bigger_i
 
 
