@@ -109,7 +109,11 @@ def _run(args: argparse.Namespace) -> int:
         except ImportError:
             pass
         else:
-            print(f"report: {write_report(folder, ds)}")
+            from doe.runner import Step
+
+            with Step("drawing report", args.progress):  # seconds of figures: say so
+                path = write_report(folder, ds)
+            print(f"report: {path}")
     print(summary(ds, time.perf_counter() - start, folder))
     return 0
 

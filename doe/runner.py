@@ -166,12 +166,58 @@ class RunStore:
 # Executors: each takes the pending runs and yields (run, record) as runs finish, and, given a
 # side task (a picklable callable returning a note or None: the base scene's figures), runs it
 # too and yields (None, its note). The process pool hands it to a worker before the runs, so it
-# overlaps them instead of delaying them (one worker draws while the other runs).
+# overlaps them instead of delaying them (one worker draws while the other runs). Given kernel
+# scenes (one per solver kernel specialisation the runs and the side task need), an executor
+# first compiles those kernels, or loads them from numba's on-disk cache, where the runs will
+# execute, and yields (None, KernelsReady) before anything else: no run's time includes a JIT
+# compile, and the progress bar starts after it.
 SideTask = Callable[[], str | None]
 
 
+@dataclass(frozen=True)
+class KernelsReady:
+    """The compile step's outcome: kernel specialisations needed, how many of them had to be
+    compiled (the others came from numba's cache), and the step's wall time."""
+
+    kernels: int
+    compiled: int
+    seconds: float
+
+
+def kernel_scenes(scenes: Iterable[Mapping]) -> list[Mapping]:
+    """One scene for each distinct kernel specialisation among ``scenes`` (the first seen)."""
+    from solver.scene import SceneError
+    from solver.simulation import kernel_variant
+
+    out: dict[tuple, Mapping] = {}
+    for scene in scenes:
+        try:
+            out.setdefault(kernel_variant(scene), scene)
+        except SceneError:  # its run fails on its own, with the message in its record
+            pass
+    return list(out.values())
+
+
+def compile_kernels(scenes: Iterable[Mapping]) -> int:
+    """Compile (or load from numba's cache) in this process the kernel of each scene; how many
+    had to compile. Module-level: the process pool and Dask ship it to their workers."""
+    from solver.simulation import compile_kernel
+
+    compiled = 0
+    for scene in scenes:
+        try:
+            compiled += compile_kernel(scene)
+        except Exception:  # nothing lost: the runs that need it compile it, or fail, themselves
+            pass
+    return compiled
+
+
 def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
-            side_task: SideTask | None = None) -> Iterator:
+            side_task: SideTask | None = None, kernels: list[Mapping] = ()) -> Iterator:
+    if kernels:
+        start = time.perf_counter()
+        compiled = compile_kernels(kernels)
+        yield None, KernelsReady(len(kernels), compiled, time.perf_counter() - start)
     if side_task is not None:
         yield None, side_task()
     for run in runs:
@@ -236,8 +282,18 @@ def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
     return [runs[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
+def _compile_on_pool(pool: ProcessPoolExecutor, kernels: list[Mapping]) -> KernelsReady:
+    """One kernel per task, so that 2 workers compile 2 specialisations at once (each worker
+    pulls its next task only when it is free); numba writes each to its on-disk cache, from
+    which the other workers load it when their first run needs it."""
+    start = time.perf_counter()
+    compiled = sum(future.result() for future in
+                   [pool.submit(compile_kernels, [scene]) for scene in kernels])
+    return KernelsReady(len(kernels), compiled, time.perf_counter() - start)
+
+
 def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
-                  side_task: SideTask | None = None) -> Iterator:
+                  side_task: SideTask | None = None, kernels: list[Mapping] = ()) -> Iterator:
     # One BLAS thread per worker (the flow table's products): OpenBLAS's idle threads spin,
     # and each worker's took the other's core, so Table 2 ran slower on 2 workers than on 1.
     # Set here, forked workers inherit it; set in each one instead, it cost each 70 ms. (Dask's
@@ -249,6 +305,8 @@ def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str
                                    initargs=(context.get_start_method() != "fork",))
         finished = False
         try:
+            if kernels:
+                yield None, _compile_on_pool(pool, kernels)
             futures = {} if side_task is None else {pool.submit(side_task): None}  # first
             futures.update({pool.submit(_execute_batch, model, [run.scene for run in batch]):
                             batch for batch in _batches(runs, workers)})
@@ -268,8 +326,26 @@ def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str
             pool.shutdown(wait=finished, cancel_futures=True)
 
 
+def _compile_on_dask(client: Any, kernels: list[Mapping]) -> KernelsReady:
+    """Compile each kernel on one worker, all at once (numba writes them to its on-disk cache
+    beside the solver's sources), then have every worker load them all: on one machine or a
+    shared filesystem each worker loads them from that cache in well under a second instead of
+    compiling them itself. Workers that do not share the filesystem compile what they lack
+    here, in parallel with each other, still before any run starts."""
+    start = time.perf_counter()
+    client.wait_for_workers(1)
+    futures = [client.submit(compile_kernels, [scene], pure=False) for scene in kernels]
+    compiled = sum(client.gather(futures))
+    # as tasks, one per worker (client.run would block each worker's event loop meanwhile)
+    futures = [client.submit(compile_kernels, kernels, pure=False, workers=[worker],
+                             allow_other_workers=False)
+               for worker in client.scheduler_info()["workers"]]
+    compiled += sum(client.gather(futures))
+    return KernelsReady(len(kernels), compiled, time.perf_counter() - start)
+
+
 def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
-          side_task: SideTask | None = None) -> Iterator:
+          side_task: SideTask | None = None, kernels: list[Mapping] = ()) -> Iterator:
     try:
         from distributed import Client, LocalCluster
         from distributed import as_completed as dask_completed
@@ -282,6 +358,8 @@ def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
                                dashboard_address=None)
     client = Client(cluster if cluster is not None else scheduler)
     try:
+        if kernels:
+            yield None, _compile_on_dask(client, kernels)
         futures = {client.submit(execute_run, model, run.scene, pure=False): run
                    for run in runs}
         if side_task is not None:  # here: a cluster's workers need not share our disk
@@ -304,6 +382,50 @@ def _executor(executor: str, scheduler: str | None) -> Callable[..., Iterator]:
     return _process_pool if executor == "process" else _dask
 
 
+def _mode(progress: str | None) -> str:
+    mode = progress if progress is not None else "bar" if sys.stderr.isatty() else "lines"
+    if mode not in PROGRESS:
+        raise ValueError(f"progress must be one of {', '.join(PROGRESS)}, got {mode!r}")
+    return mode
+
+
+class Step:
+    """A timed step outside the runs (compiling the kernels, drawing the report) on a line of
+    its own: "label ..." then "label ... done in X s". On a terminal ("bar") the line counts
+    the seconds meanwhile, so a long first compile does not look like a hang."""
+
+    def __init__(self, label: str, progress: str | None = None) -> None:
+        self.label, self.mode = label, _mode(progress)
+        self.outcome = ""  # appended to "done in X s", e.g. what the step found
+        self._start = time.monotonic()
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
+
+    def __enter__(self) -> Step:
+        self._start = time.monotonic()
+        if self.mode == "bar":
+            self._ticker = threading.Thread(target=self._tick, daemon=True)
+            self._ticker.start()
+        elif self.mode == "lines":
+            print(f"{self.label} ...", file=sys.stderr, flush=True)
+        return self
+
+    def _tick(self) -> None:
+        while not self._stop.wait(1.0):
+            print(f"\r{self.label} ... {time.monotonic() - self._start:.0f} s", end="",
+                  file=sys.stderr, flush=True)
+
+    def __exit__(self, kind: Any, error: Any, trace: Any) -> None:
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join()
+        if self.mode == "off":
+            return
+        end = "failed" if kind is not None else f"done in {time.monotonic() - self._start:.1f} s"
+        prefix = "\r" if self.mode == "bar" else ""
+        print(f"{prefix}{self.label} ... {end}{self.outcome}", file=sys.stderr, flush=True)
+
+
 @dataclass
 class Progress:
     """A tqdm bar on a terminal; plain lines (tqdm's meter text) in logs; or nothing."""
@@ -319,10 +441,7 @@ class Progress:
     _initial: int = field(default=0, repr=False)
 
     def __post_init__(self) -> None:
-        if self.mode is None:
-            self.mode = "bar" if sys.stderr.isatty() else "lines"
-        if self.mode not in PROGRESS:
-            raise ValueError(f"progress must be one of {', '.join(PROGRESS)}, got {self.mode!r}")
+        self.mode = _mode(self.mode)
         self._initial = self.done
         if self.mode == "bar":
             self._bar = tqdm(total=self.total, initial=self.done, desc=self.label, unit="run",
@@ -420,12 +539,21 @@ def run_study(
     keys = [run_key(run.scene, identity) for run in study.runs]
     records = store.read_all(keys)
     pending = _pending(study.runs, keys, records, retry_failed)
-    meter = Progress(len(keys), len(keys) - len(pending), progress, study.name)
-    meter.note(f"{study.name}: {len(keys)} runs, {len(keys) - len(pending)} already stored, "
-               f"{len(pending)} to compute ({executor}, {workers} workers) -> {folder}")
+    _mode(progress)  # a bad value fails before any work
+    _note(progress, f"{study.name}: {len(keys)} runs, {len(keys) - len(pending)} already "
+          f"stored, {len(pending)} to compute ({executor}, {workers} workers) -> {folder}")
     figures = None if custom else partial(write_base_figures, study, folder / "base")
+    base = None if custom else _base_figures_scene(study, folder / "base")
+    kernels = [] if custom else kernel_scenes(
+        [run.scene for run in pending.values()] + ([base] if base is not None else []))
+    items = execute(list(pending.values()), model, workers, scheduler, figures, kernels)
+    meter = None
     try:
-        for run, record in execute(list(pending.values()), model, workers, scheduler, figures):
+        if kernels:
+            _compile_step(items, progress)
+        # the meter starts now: its rate and ETA count the runs alone, not the compile
+        meter = Progress(len(keys), len(keys) - len(pending), progress, study.name)
+        for run, record in items:
             if run is None:  # the figures' outcome
                 if record:
                     meter.note(record)
@@ -435,10 +563,32 @@ def run_study(
             records[keys[run.index]] = record
             meter.update(record["status"] == "failed")
     finally:
-        meter.close()
+        if meter is not None:
+            meter.close()
+        items.close()  # an interrupted compile step: the executor stops its workers
     ds = build_dataset(study, [records[key] for key in keys], keys)
     write_dataset(ds, folder)
     return ds
+
+
+def _note(progress: str | None, text: str) -> None:
+    if _mode(progress) != "off":
+        print(text, file=sys.stderr, flush=True)
+
+
+def _compile_step(items: Iterator, progress: str | None) -> None:
+    """Let the executor compile the kernels (its first item), as a step of its own."""
+    from solver.simulation import kernels_cached
+
+    label = ("loading solver kernels" if kernels_cached()
+             else "compiling solver kernels (first run only)")
+    with Step(label, progress) as step:
+        _, ready = next(items)
+        if ready.compiled:
+            step.outcome = (f" ({ready.compiled} of {ready.kernels} compiled; later runs load "
+                            f"them from numba's cache)")
+        else:
+            step.outcome = f" ({ready.kernels} from numba's cache)"
 
 
 def _pending(runs: Iterable[Run], keys: list[str], stored: Mapping[str, dict],
@@ -452,6 +602,22 @@ def _pending(runs: Iterable[Run], keys: list[str], stored: Mapping[str, dict],
     return pending
 
 
+def _figures_key(scene: Mapping) -> str:
+    return run_key(scene, "solver.figures.write_scene_figures")
+
+
+def _base_figures_scene(study: Study, directory: Path) -> dict | None:
+    """The base scene of the study's figures, or None if they are drawn already (their stamp
+    holds its key)."""
+    scene = study.base_scene(BASE_OUTPUTS)
+    try:
+        if json.loads((directory / "scene.json").read_text()).get("key") == _figures_key(scene):
+            return None
+    except (OSError, ValueError):
+        pass
+    return scene
+
+
 def write_base_figures(study: Study, directory: Path) -> str | None:
     """The paper's Figs. 2-5 for the study's base scene, once per base scene; never fails: it
     returns why it skipped them, or None.
@@ -460,20 +626,16 @@ def write_base_figures(study: Study, directory: Path) -> str | None:
     that records trajectories and events (a kernel of its own, which the runs do not share),
     so drawing it beside the runs costs them nothing on 2 workers.
     """
-    scene = study.base_scene(BASE_OUTPUTS)
-    key = run_key(scene, "solver.figures.write_scene_figures")
-    stamp = directory / "scene.json"
-    try:
-        if json.loads(stamp.read_text()).get("key") == key:
-            return None
-    except (OSError, ValueError):
-        pass
+    scene = _base_figures_scene(study, directory)
+    if scene is None:
+        return None
     try:
         result = _simulate_quietly(scene)
         from solver import figures  # a submodule: imported only when needed
 
         figures.write_scene_figures(result, directory)
-        atomic_write(stamp, json.dumps({"key": key, "scene": scene}, indent=1).encode())
+        atomic_write(directory / "scene.json",
+                     json.dumps({"key": _figures_key(scene), "scene": scene}, indent=1).encode())
     except Exception as error:  # figures are a bonus: the study itself must go on
         return f"base scene figures skipped: {type(error).__name__}: {error}"
     return None

@@ -27,6 +27,36 @@ def drop_stale_machine_code(here: Path) -> str:
     return digest.hexdigest()
 
 
+def lock_numba_cache_saves() -> None:
+    """numba saves a cache entry by reading its function's index, adding the entry and writing
+    the index back, unlocked: two processes saving different specialisations of one function at
+    once (the runner compiles two on two workers) can both claim data file 1, and the index
+    then points one specialisation at the other's machine code. Serialise the saves on a lock
+    file in the cache folder (POSIX flock; elsewhere, or if it cannot open, numba's own way)."""
+    try:
+        import fcntl
+
+        from numba.core.caching import IndexDataCacheFile
+    except ImportError:
+        return
+    save = IndexDataCacheFile.save
+    if getattr(save, "locked", False):
+        return
+
+    def locked_save(self, key, data) -> None:
+        try:
+            lock = open(Path(self._cache_path) / "numba-save.lock", "a")  # noqa: SIM115
+        except OSError:
+            return save(self, key, data)
+        with lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            save(self, key, data)
+
+    locked_save.locked = True
+    IndexDataCacheFile.save = locked_save
+
+
+lock_numba_cache_saves()
 # the solver's version for stored results: a study reuses a run only from the same sources
 SOURCE_HASH = drop_stale_machine_code(Path(__file__).parent)[:16]
 

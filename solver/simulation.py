@@ -99,6 +99,35 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     return result
 
 
+def kernel_variant(scene: Mapping | str | Path | Scene) -> tuple[bool, ...]:
+    """Which compiled specialisation of the kernel a scene runs: the None-ness of each optional
+    kernel argument, as simulate() decides it (numba compiles each combination once)."""
+    sc = load_scene(scene)
+    return (sc.drag and sc.jet, sc.drag, sc.shot_collisions, sc.histograms, sc.events,
+            sc.events and sc.shot_collisions, sc.trajectories > 0)
+
+
+def kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds a kernel for the current sources: a guess at whether
+    compile_kernel will only load (a specialisation new to the cache still compiles)."""
+    try:
+        return bool(K.run._cache._cache_file._load_index())  # numba internals: only a guess
+    except Exception:
+        return False
+
+
+def compile_kernel(scene: Mapping) -> bool:
+    """Compile the kernel specialisation of ``scene`` (a full scene mapping), or load it from
+    numba's on-disk cache, by running a one-shot copy of it for a millisecond. True if it had
+    to compile (numba's cache had no entry for it)."""
+    before = sum(K.run.stats.cache_misses.values())
+    tiny = {**scene, "solver": {**(scene.get("solver") or {}), "max_time_s": 1e-3}}
+    if (scene.get("injection") or {}).get("initial_states") is None:
+        tiny["shots"] = 1
+    simulate(tiny)
+    return sum(K.run.stats.cache_misses.values()) > before
+
+
 def _params(sc: Scene, nozzle: Nozzle) -> K.Params:
     gx, gy, gz = effective_gravity(sc.gravity, sc.density_ratio, sc.added_mass)
     emission_end = 0.0 if sc.initial_states is not None else sc.shots / nozzle.rate
