@@ -279,3 +279,55 @@ def test_stored_runs_are_reused_only_by_the_same_solver(tmp_path, tiny_study, mo
     run_study(tiny_study, workers=1, out_dir=tmp_path, progress="off")
     again = sorted((tmp_path / "tiny" / "runs").glob("*.json"))
     assert len(again) == 2 * len(records)  # recomputed under new keys, the old ones kept
+
+
+def test_kernels_compile_once_each_before_the_runs_and_the_meter(tmp_path, tiny_study,
+                                                                 monkeypatch, capsys):
+    """The solver's study compiles each kernel specialisation it needs (its runs', and the base
+    figures' with trajectories and events) once, as a step of its own, before any run and
+    before the progress meter starts (so the meter's rate and ETA count the runs alone); a
+    study with nothing left to run compiles nothing."""
+    import solver
+    from doe import runner
+    from solver import figures
+    from solver.simulation import kernel_variant
+
+    events = []
+
+    def compile_kernels(scenes):
+        events.extend(("compile", kernel_variant(scene)) for scene in scenes)
+        return len(scenes)
+
+    class Meter(runner.Progress):
+        def __post_init__(self):
+            events.append(("meter", None))
+            super().__post_init__()
+
+    monkeypatch.setattr(runner, "compile_kernels", compile_kernels)
+    monkeypatch.setattr(runner, "Progress", Meter)
+    monkeypatch.setattr(solver, "simulate", lambda scene: events.append(("run", None)) or {
+        "y": 1.0})
+    monkeypatch.setattr(figures, "write_scene_figures", lambda result, directory: {})
+    study = load_study(tiny_study)
+    run_study(study, workers=1, out_dir=tmp_path, progress="lines")
+    kinds = [kind for kind, _ in events]
+    base = study.base_scene(runner.BASE_OUTPUTS)
+    assert kinds[:3] == ["compile", "compile", "meter"] and set(kinds[3:]) == {"run"}
+    assert {v for kind, v in events if kind == "compile"} == {
+        kernel_variant(study.runs[0].scene), kernel_variant(base)}
+    err = capsys.readouterr().err
+    where = [err.find(text) for text in ("solver kernels", "done in", "18/18")]
+    assert -1 < where[0] < where[1] < where[2], err
+    events.clear()
+    run_study(study, workers=1, out_dir=tmp_path, progress="off")  # runs and figures stored
+    assert [kind for kind, _ in events] == ["meter"]
+
+
+def test_kernel_scenes_one_per_specialisation(tiny_study):
+    from doe.runner import BASE_OUTPUTS, kernel_scenes
+
+    study = load_study(tiny_study)
+    still = study.base_scene({"physics.shot_collisions": False})
+    figures = study.base_scene(BASE_OUTPUTS)
+    scenes = [run.scene for run in study.runs] + [still, figures, still]
+    assert kernel_scenes(scenes) == [study.runs[0].scene, still, figures]
