@@ -226,9 +226,13 @@ def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | Non
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 PARENT_POLL_S = 0.5  # how often a worker looks whether its parent is still there
+_BARRIER: Any = None  # a pool worker's copy of the pool's barrier (see _prepare_worker)
+BARRIER_TIMEOUT_S = 900.0  # a worker lost while compiling must not hang the others forever
 
 
-def _init_worker(limit_blas: bool) -> None:
+def _init_worker(limit_blas: bool, barrier: Any = None) -> None:
+    global _BARRIER
+    _BARRIER = barrier
     # Ctrl-C reaches the whole process group; the parent alone handles it and stops the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _exit_with_parent()
@@ -282,13 +286,27 @@ def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
     return [runs[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def _compile_on_pool(pool: ProcessPoolExecutor, kernels: list[Mapping]) -> KernelsReady:
-    """One kernel per task, so that 2 workers compile 2 specialisations at once (each worker
-    pulls its next task only when it is free); numba writes each to its on-disk cache, from
-    which the other workers load it when their first run needs it."""
+def _prepare_worker(kernels: list[Mapping], share: list[Mapping]) -> int:
+    """A pool worker's part of the compile step: compile its share of the kernels, wait until
+    every worker has compiled its own (numba has then written them all to its on-disk cache),
+    then load the others' from that cache, so that no run's time includes a compile or a load.
+    The barrier also makes the pool hand one such task to each worker. How many compiled."""
+    compiled = compile_kernels(share)
+    try:
+        _BARRIER.wait(BARRIER_TIMEOUT_S)
+    except threading.BrokenBarrierError:
+        pass  # the study still runs; a run that lacks a kernel compiles or loads it itself
+    return compiled + compile_kernels(kernels)
+
+
+def _compile_on_pool(pool: ProcessPoolExecutor, workers: int,
+                     kernels: list[Mapping]) -> KernelsReady:
+    """Each worker compiles every workers-th kernel (2 specialisations on 2 workers: both
+    cores at once), then loads the rest."""
     start = time.perf_counter()
-    compiled = sum(future.result() for future in
-                   [pool.submit(compile_kernels, [scene]) for scene in kernels])
+    futures = [pool.submit(_prepare_worker, kernels, kernels[k::workers])
+               for k in range(workers)]
+    compiled = sum(future.result() for future in futures)
     return KernelsReady(len(kernels), compiled, time.perf_counter() - start)
 
 
@@ -302,11 +320,12 @@ def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str
     with threadpool_limits(limits=1, user_api="blas"):
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                    initializer=_init_worker,
-                                   initargs=(context.get_start_method() != "fork",))
+                                   initargs=(context.get_start_method() != "fork",
+                                             context.Barrier(workers)))
         finished = False
         try:
             if kernels:
-                yield None, _compile_on_pool(pool, kernels)
+                yield None, _compile_on_pool(pool, workers, kernels)
             futures = {} if side_task is None else {pool.submit(side_task): None}  # first
             futures.update({pool.submit(_execute_batch, model, [run.scene for run in batch]):
                             batch for batch in _batches(runs, workers)})
