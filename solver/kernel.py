@@ -210,8 +210,8 @@ def from_instant(kin, tag, k, t, h, p, flow, drag, counters):
     the kick of the remaining time at the contact point, so a contact costs no order."""
     kin[k, SYNC] = t
     if h > t:
-        kick(kin, tag, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t), False, p, flow, drag,
-             counters)
+        kick(kin, tag, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t), np.bool_(False), p,
+             flow, drag, counters)
 
 
 @nb.njit(cache=True, inline="always")
@@ -455,9 +455,7 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
             waiting[count] = i
             emitted[count] = tag[i, SHOT]
             count += 1
-    # in emission order (unique numbers: any sort gives this order; mergesort, as reorder's,
-    # compiles one sort instead of two)
-    waiting = waiting[np.argsort(emitted, kind="mergesort")]
+    waiting = waiting[stable_argsort(emitted)]  # in emission order
     blocked = False
     for i in waiting:
         if blocked:  # an earlier shot waits past this step: so does this one
@@ -517,8 +515,8 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
         tag[i, HELD] = 0
         kin[i, LOCAL_TIME] = due
         kin[i, SYNC] = due
-        kick(kin, tag, i, i + 1, (0.5 if p.order == 2 else 1.0) * (h - due), False, p, flow, drag,
-             counters)
+        kick(kin, tag, i, i + 1, (0.5 if p.order == 2 else 1.0) * (h - due), np.bool_(False), p,
+             flow, drag, counters)
         if trajectory_log is not None:
             if tag[i, SHOT] < trajectory_shots:
                 trajectory_log.append((float(tag[i, SHOT]), t_step + due, kin[i, X], kin[i, Y],
@@ -607,7 +605,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                     (cx, cy, cz), counters, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
-        schedule(kin, tag, 0, n, h, p, contacts, cells, queue, True, fast, n_fast, grid)
+        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, queue, np.bool_(True), fast,
+                 n_fast, grid)
         if size[1]:  # the queue overflowed: grow it and schedule again
             times, ints = grow(times, ints)
             size[1] = 0
@@ -648,8 +647,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                         fast_z = max(fast_z, kin[k, BZ])
                         grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by,
                                 bz)
-                schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, False, fast, n_fast,
-                         grid)
+                schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, np.bool_(False), fast,
+                         n_fast, grid)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
                 restart = t
                 break
@@ -664,6 +663,34 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         advance(kin, i, h)
         kin[i, LOCAL_TIME] = 0.0
     return times, ints, size
+
+
+@nb.njit(cache=True)
+def stable_argsort(key):
+    """The permutation that sorts key, equal keys in their given order: np.argsort(key,
+    kind="mergesort")'s, by a bottom-up merge sort, which compiles in a fraction of the CPU time
+    of numba's generic sorts (1.5 s for mergesort, 2 s more for the default quicksort)."""
+    n = key.size
+    order = np.empty(n, np.int64)
+    spare = np.empty(n, np.int64)
+    for i in range(n):
+        order[i] = i
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            a, b = lo, mid
+            for k in range(lo, hi):  # the left run's element first among equals: stable
+                if b >= hi or (a < mid and key[order[a]] <= key[order[b]]):
+                    spare[k] = order[a]
+                    a += 1
+                else:
+                    spare[k] = order[b]
+                    b += 1
+        order, spare = spare, order
+        width *= 2
+    return order
 
 
 @nb.njit(cache=True)
@@ -685,7 +712,7 @@ def reorder(kin, tag, n, box):
     for i in range(n):
         key[i] = ((int((kin[i, X] - lo[0]) / box) * ny + int((kin[i, Y] - lo[1]) / box)) * nz
                   + int((kin[i, Z] - lo[2]) / box))
-    order = np.argsort(key, kind="mergesort")  # stable: the same order on every machine
+    order = stable_argsort(key)  # stable: the same order on every machine
     kin_old = kin[:n].copy()
     tag_old = tag[:n].copy()
     for r in range(n):
@@ -770,7 +797,7 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                     tag[i, c] = tag[last, c]
                 n -= 1
             i -= 1
-        kick(kin, tag, 0, n, h, True, p, flow, drag, counters)
+        kick(kin, tag, np.int64(0), n, h, np.bool_(True), p, flow, drag, counters)
         clock[ACTIVE] = n
         if t >= p.max_time:
             code = TIME_LIMIT
