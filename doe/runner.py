@@ -176,8 +176,9 @@ SideTask = Callable[[], str | None]
 
 @dataclass(frozen=True)
 class KernelsReady:
-    """The compile step's outcome: kernel specialisations needed, how many of them had to be
-    compiled (the others came from numba's cache), and the step's wall time."""
+    """The compile step's outcome: kernel specialisations needed, how many compiles it took (0:
+    all came from numba's cache; Dask workers without a shared filesystem each compile their
+    own), and the step's wall time."""
 
     kernels: int
     compiled: int
@@ -604,8 +605,8 @@ def _compile_step(items: Iterator, progress: str | None) -> None:
     with Step(label, progress) as step:
         _, ready = next(items)
         if ready.compiled:
-            step.outcome = (f" ({ready.compiled} of {ready.kernels} compiled; later runs load "
-                            f"them from numba's cache)")
+            step.outcome = (f" ({ready.kernels} kernels, {ready.compiled} compiled; later runs "
+                            f"load them from numba's cache)")
         else:
             step.outcome = f" ({ready.kernels} from numba's cache)"
 
