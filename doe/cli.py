@@ -113,7 +113,11 @@ def _run(args: argparse.Namespace) -> int:
         except ImportError:
             pass
         else:
-            print(f"report: {write_report(folder, datasets[0])}")
+            from doe.runner import Step
+
+            with Step("drawing report", args.progress):  # seconds of figures: say so
+                path = write_report(folder, datasets[0])
+            print(f"report: {path}")
     for part, out_dir, ds in zip(study.parts, out_dirs, datasets, strict=True):
         print(summary(ds, None, out_dir / part.name))
     print(f"wall time {time.perf_counter() - start:.1f} s")

@@ -174,7 +174,7 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters):
     counters[M.MAX_REYNOLDS] = max_reynolds
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def to_instant(kin, k, t, h, p, flow, drag, counters):
     """Drift velocity -> instantaneous velocity of shot k at drift time t (it is there).
 
@@ -204,14 +204,14 @@ def to_instant(kin, k, t, h, p, flow, drag, counters):
     kin[k, VZ] = vz + az * lived
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def from_instant(kin, tag, k, t, h, p, flow, drag, counters):
     """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
     the kick of the remaining time at the contact point, so a contact costs no order."""
     kin[k, SYNC] = t
     if h > t:
-        kick(kin, tag, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t), False, p, flow, drag,
-             counters)
+        kick(kin, tag, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t), np.bool_(False), p,
+             flow, drag, counters)
 
 
 @nb.njit(cache=True, inline="always")
@@ -266,7 +266,7 @@ def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, con
     return t0 + pair_time_of_impact(dx, dy, dz, ux, uy, uz, contact)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fast, n_fast,
              grid):
     """Queue the next plate contact of shots first..last-1, and their contacts with other shots,
@@ -349,7 +349,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
                             push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def plate_impact(kin, tag, i, t, p, counters, hist, ranges, impact_log):
     """Shot i reaches the plate at time t: restitution, or rest below the rebound speed."""
     kin[i, Z] = p.radius  # on the plate exactly: no centre below d/2 beyond round-off
@@ -455,7 +455,7 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
             waiting[count] = i
             emitted[count] = tag[i, SHOT]
             count += 1
-    waiting = waiting[np.argsort(emitted)]  # in emission order
+    waiting = waiting[stable_argsort(emitted)]  # in emission order
     blocked = False
     for i in waiting:
         if blocked:  # an earlier shot waits past this step: so does this one
@@ -515,8 +515,8 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
         tag[i, HELD] = 0
         kin[i, LOCAL_TIME] = due
         kin[i, SYNC] = due
-        kick(kin, tag, i, i + 1, (0.5 if p.order == 2 else 1.0) * (h - due), False, p, flow, drag,
-             counters)
+        kick(kin, tag, i, i + 1, (0.5 if p.order == 2 else 1.0) * (h - due), np.bool_(False), p,
+             flow, drag, counters)
         if trajectory_log is not None:
             if tag[i, SHOT] < trajectory_shots:
                 trajectory_log.append((float(tag[i, SHOT]), t_step + due, kin[i, X], kin[i, Y],
@@ -573,7 +573,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         span = h - start_time
         cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
-        n_fast = 0
+        n_fast = np.int64(0)  # not the literal 0: callees typed on it would compile twice
         all_pairs = contacts is not None and n <= contacts.all_pairs_max
         if all_pairs:
             for i in range(n):
@@ -605,7 +605,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                     (cx, cy, cz), counters, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
-        schedule(kin, tag, 0, n, h, p, contacts, cells, queue, True, fast, n_fast, grid)
+        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, queue, np.bool_(True), fast,
+                 n_fast, grid)
         if size[1]:  # the queue overflowed: grow it and schedule again
             times, ints = grow(times, ints)
             size[1] = 0
@@ -646,8 +647,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                         fast_z = max(fast_z, kin[k, BZ])
                         grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by,
                                 bz)
-                schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, False, fast, n_fast,
-                         grid)
+                schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, np.bool_(False), fast,
+                         n_fast, grid)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
                 restart = t
                 break
@@ -662,6 +663,34 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         advance(kin, i, h)
         kin[i, LOCAL_TIME] = 0.0
     return times, ints, size
+
+
+@nb.njit(cache=True)
+def stable_argsort(key):
+    """The permutation that sorts key, equal keys in their given order: np.argsort(key,
+    kind="mergesort")'s, by a bottom-up merge sort, which compiles in a fraction of the CPU time
+    of numba's generic sorts (1.5 s for mergesort, 2 s more for the default quicksort)."""
+    n = key.size
+    order = np.empty(n, np.int64)
+    spare = np.empty(n, np.int64)
+    for i in range(n):
+        order[i] = i
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            a, b = lo, mid
+            for k in range(lo, hi):  # the left run's element first among equals: stable
+                if b >= hi or (a < mid and key[order[a]] <= key[order[b]]):
+                    spare[k] = order[a]
+                    a += 1
+                else:
+                    spare[k] = order[b]
+                    b += 1
+        order, spare = spare, order
+        width *= 2
+    return order
 
 
 @nb.njit(cache=True)
@@ -683,7 +712,7 @@ def reorder(kin, tag, n, box):
     for i in range(n):
         key[i] = ((int((kin[i, X] - lo[0]) / box) * ny + int((kin[i, Y] - lo[1]) / box)) * nz
                   + int((kin[i, Z] - lo[2]) / box))
-    order = np.argsort(key, kind="mergesort")  # stable: the same order on every machine
+    order = stable_argsort(key)  # stable: the same order on every machine
     kin_old = kin[:n].copy()
     tag_old = tag[:n].copy()
     for r in range(n):
@@ -768,7 +797,7 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                     tag[i, c] = tag[last, c]
                 n -= 1
             i -= 1
-        kick(kin, tag, 0, n, h, True, p, flow, drag, counters)
+        kick(kin, tag, np.int64(0), n, h, np.bool_(True), p, flow, drag, counters)
         clock[ACTIVE] = n
         if t >= p.max_time:
             code = TIME_LIMIT
