@@ -436,7 +436,9 @@ def _runs(
                 replicate=replicate,
                 seed=run_scene_seed,
                 values=assignment,
-                scene=with_paths(scene, {"seed": run_scene_seed}),
+                # replicates share the point's (read-only) sections: a deep copy each was
+                # half of loading the main job's 3984 runs
+                scene={**scene, "seed": run_scene_seed},
                 sweep=None if sweep is None else sweep[point],
             ))
     return runs
