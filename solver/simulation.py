@@ -102,7 +102,7 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
 def kernel_variant(scene: Mapping | str | Path | Scene) -> tuple[bool, ...]:
     """Which compiled specialisation of the kernel a scene runs: the None-ness of each optional
     kernel argument, as simulate() decides it (numba compiles each combination once)."""
-    sc = load_scene(scene)
+    sc = load_scene(scene, warn=False)  # a question about the scene, not a run of it
     return (sc.drag and sc.jet, sc.drag, sc.shot_collisions, sc.histograms, sc.events,
             sc.events and sc.shot_collisions, sc.trajectories > 0)
 
@@ -124,7 +124,7 @@ def compile_kernel(scene: Mapping) -> bool:
     tiny = {**scene, "solver": {**(scene.get("solver") or {}), "max_time_s": 1e-3}}
     if (scene.get("injection") or {}).get("initial_states") is None:
         tiny["shots"] = 1
-    simulate(tiny)
+    simulate(load_scene(tiny, warn=False))  # a probe: its scene's slips are the runs' to tell
     return sum(K.run.stats.cache_misses.values()) > before
 
 
