@@ -72,6 +72,11 @@ WARM_SCENES = [  # (physics, outputs), most used first
     (STILL_AIR, TRAJECTORIES),
     (NO_DRAG, EVENTS),
     (NO_DRAG, TRAJECTORIES),
+    # the bench's switch rows (tests/test_bench.py) that nothing else runs
+    ({}, {**EVENTS, **QUIET}),
+    (NO_COLLISIONS, QUIET),
+    ({**STILL_AIR, **NO_COLLISIONS}, QUIET),
+    ({**NO_DRAG, **NO_COLLISIONS}, QUIET),
 ]
 WARM_TIMEOUT_S = 900.0  # a kernel another worker claimed not ready by then: the test compiles it
 

@@ -4,35 +4,21 @@ from __future__ import annotations
 
 import functools
 import math
-from types import SimpleNamespace
 
 import pytest
 
 from doe import bench
 from doe.cli import build_parser
-from solver.scene import load_scene
 
 # the solver's kernels, compiled once for the session (tests/conftest.py)
 pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 
-def validated_stand_in(scene):
-    """In place of simulate: validates the scene, returns a result with the fields the bench
-    reads."""
-    sc = load_scene(scene)
-    return SimpleNamespace(timings={"kernel": 1e-3}, metrics={
-        "shots": float(sc.shots), "steps": 10.0, "shot_steps": 100.0, "shot_collisions": 0.0})
-
-
-def test_scene_switches_baseline_parts_run_on_tiny_inputs(monkeypatch):
+def test_scene_switches_baseline_parts_run_on_tiny_inputs():
     scene = bench.scene_part(repeats=1, shots=5)
     assert len(scene.rows) == 4 and all(r["seconds"] > 0 for r in scene.rows)
-    # the switch rows' scenes validated, the part's table and breakdown built from stand-in
-    # runs: four of its rows are kernel specialisations no test runs otherwise, 20-40 s of
-    # compiling each on a fresh clone (timings are the bench's business, not the suite's)
-    with monkeypatch.context() as patched:
-        patched.setattr(bench, "simulate", validated_stand_in)
-        switches = bench.switches_part(repeats=1, shots=5)
+    # every switch row runs the real kernel (its specialisation is in conftest's WARM_SCENES)
+    switches = bench.switches_part(repeats=1, shots=5)
     assert "where a shot-step's time goes" in switches.body.lower()
     assert len(switches.rows) == 13
     base = bench.baseline_part(shots=2, repeats=1, solver_shots=5, dimensions=(2,),
