@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import fcntl
 import os
 import time
 from pathlib import Path
@@ -81,26 +80,6 @@ WARM_SCENES = [  # (physics, outputs), most used first
 WARM_TIMEOUT_S = 900.0  # a kernel another worker claimed not ready by then: the test compiles it
 
 
-def _serialise_numba_cache_saves(lock: Path) -> None:
-    """numba saves a compiled overload by reading its function's cache index, adding the
-    entry and writing it back, with no lock: two processes saving two specialisations of one
-    function at once could drop one from the index or give it the other's data file. Done
-    under a file lock here (forked pool workers inherit it)."""
-    from numba.core import caching
-
-    save = caching.IndexDataCacheFile.save
-    if getattr(save, "locked", False):  # the solver locks them itself
-        return
-
-    def locked_save(self, key, data):
-        with open(lock, "a") as handle:
-            fcntl.flock(handle, fcntl.LOCK_EX)
-            save(self, key, data)
-
-    locked_save.locked = True
-    caching.IndexDataCacheFile.save = locked_save
-
-
 def pytest_collection_modifyitems(config, items):
     """The tests that run the solver first: pytest-xdist's worksteal hands each worker a
     contiguous half of the tests, so one worker starts compiling at once while the other runs
@@ -113,21 +92,19 @@ def pytest_collection_modifyitems(config, items):
 def compiled_kernels(tmp_path_factory):
     """Every kernel in WARM_SCENES compiled (or loaded from the numba cache): for the tests
     that run the solver (``pytestmark`` of their modules)."""
-    from solver import simulate
+    from solver.simulation import compile_kernel
 
     # under pytest-xdist the workers' temporary folders share a parent: the claims live there
     shared = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         shared = shared.parent
-    _serialise_numba_cache_saves(shared / "numba-cache.lock")
     for i, (physics, outputs) in enumerate(WARM_SCENES):
         try:
             os.close(os.open(shared / f"kernel-{i}.claim", os.O_CREAT | os.O_EXCL))
         except FileExistsError:
             continue
-        try:  # two shots for 50 ms: the types of a real run, no time
-            simulate({"shots": 2, "physics": physics, "outputs": outputs,
-                      "solver": {"max_time_s": 0.05}})
+        try:  # the runner's own probe: a one-shot copy for a millisecond
+            compile_kernel({"physics": physics, "outputs": outputs})
         finally:
             (shared / f"kernel-{i}.done").touch()
     deadline = time.monotonic() + WARM_TIMEOUT_S  # the other worker's share, still compiling
