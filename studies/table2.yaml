@@ -26,9 +26,11 @@ study:
   # The second design: the same factors over their levels' range (SALib's Saltelli sample,
   # N (k + 2) = 1792 points), each point replicated so that the replicate noise is measured
   # beside the indices (a replicate costs a quarter of a new point, which builds its own flow
-  # table). Its base overrides the study's base: fewer shots, no histograms. N = 256 keeps the
-  # main job near 20 s; its intervals are up to 0.3 wide, 0.05 needs N = 8192 (README).
+  # table). Its base overrides the study's base: fewer shots. (It keeps the histograms: then
+  # its runs share the L25's compiled kernel, which saves a first run 7 s of compiling and
+  # costs a later one no measurable time.) N = 256 keeps the main job near 20 s; its intervals
+  # are up to 0.3 wide, 0.05 needs N = 8192 (README).
   sensitivity:
     design: {type: sobol, N: 256, calc_second_order: false}
     replicates: 2
-    base: {shots: 100, outputs: {histograms: false}}
+    base: {shots: 100}
