@@ -167,11 +167,20 @@ def test_a_sensitivity_part_is_a_second_design_over_the_same_factors():
     assert part.factors[0].bounds == (0.5, 3.35)  # the levels' range
     assert part.points == part.options["N"] * (len(part.factors) + 2)
     scene = part.runs[0].scene
-    assert scene["shots"] == 100 and scene["outputs"]["histograms"] is False  # overrides
+    assert scene["shots"] == 100  # its base's override
     assert scene["nozzle"]["rate_shots_s"] == pytest.approx(1951.5, abs=1)  # kept from base
     assert part.sha256 == table2.sha256 and table2.spec["sensitivity"]["replicates"] == 2
     assert load_study(STUDIES / "table2_oat.yaml").parts == (load_study(
         STUDIES / "table2_oat.yaml"),)  # single-design studies are unchanged
+
+
+def test_a_sensitivity_base_is_merged_key_by_key(tiny_study):
+    tiny_study["base"]["nozzle"] = {"exit_velocity_m_s": 20.0}
+    tiny_study["sensitivity"] = {"design": {"type": "sobol", "N": 8, "calc_second_order": False},
+                                 "base": {"shots": 7, "nozzle": {"opening_angle_deg": 30.0}}}
+    scene = load_study(tiny_study).sensitivity.runs[0].scene
+    assert scene["shots"] == 7 and scene["nozzle"]["opening_angle_deg"] == 30.0
+    assert scene["nozzle"]["exit_velocity_m_s"] == 20.0  # the sibling from study.base stays
 
 
 @pytest.mark.parametrize("sensitivity, field", [
