@@ -784,6 +784,12 @@ def unexplained_share(shares: pd.DataFrame, metric: str) -> float:
     return float(rows.loc[left, "share"].sum())
 
 
+def anova_on_scales(ds: xr.Dataset, scales: dict[str, str]) -> dict[str, pd.DataFrame]:
+    """:func:`anova` of each metric on its scale: metric -> its table, whose ``metric`` column
+    names the variable analysed (``log10_<metric>`` on the log scale)."""
+    return {metric: anova(*on_scale(ds, metric, scale)) for metric, scale in scales.items()}
+
+
 def on_scale(ds: xr.Dataset, metric: str, scale: str) -> tuple[xr.Dataset, str]:
     """The Dataset and variable holding ``metric`` on ``scale`` (log10_<metric> for log)."""
     if scale == LINEAR:
@@ -884,8 +890,8 @@ def sobol_table(
         columns=columns)
 
 
-def shares_beside_indices(ds: xr.Dataset, sobol: pd.DataFrame,
-                          tolerance: float = 0.05) -> pd.DataFrame:
+def shares_beside_indices(ds: xr.Dataset, sobol: pd.DataFrame, tolerance: float = 0.05,
+                          tables: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
     """The orthogonal array's main-effect shares beside the first-order indices, where the two
     estimate the same thing: the main effects' share of the variance (replicate noise taken
     out) over the design's levels, against S1 over the bounds, on the same scale.
@@ -893,12 +899,15 @@ def shares_beside_indices(ds: xr.Dataset, sobol: pd.DataFrame,
     They are comparable when the additive model holds on that scale (the residual and
     interactions leave at most 10 % on the array, the S1 add up to 0.9 or more); ``agree`` when
     they differ by at most the larger of S1's interval half-width and ``tolerance``. The levels
-    are not a uniform sample of the bounds, so close but not equal is expected.
+    are not a uniform sample of the bounds, so close but not equal is expected. ``tables``:
+    :func:`anova_on_scales` of ``ds`` on the same scales, if already computed.
     """
+    if tables is None:
+        tables = anova_on_scales(ds, dict(zip(sobol["metric"], sobol["scale"], strict=True)))
     rows = []
     for (metric, scale), group in sobol.groupby(["metric", "scale"], sort=False):
-        scaled, name = on_scale(ds, metric, scale)
-        table = anova(scaled, name)
+        table = tables[metric]
+        name = table["metric"].iloc[0]
         model = table[~table["source"].isin([REPLICATE_NOISE])]
         share = model.set_index("source")["sum_sq"] / model["sum_sq"].sum()
         additive = (unexplained_share(model.assign(share=share.to_numpy()), name) <= 0.1

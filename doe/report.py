@@ -61,6 +61,7 @@ class Analysis:
     effects: pd.DataFrame | None  # effects_on_scale's two tables (None: design without levels)
     ranges: pd.DataFrame | None
     sobol: pd.DataFrame  # sobol_table (empty without a Saltelli sample)
+    shares: dict[str, pd.DataFrame] | None  # anova_on_scales (None: the design has no ANOVA)
 
 
 def write_report(study_dir: str | Path, ds: xr.Dataset | None = None,
@@ -118,7 +119,19 @@ def analyse(ds: xr.Dataset, sobol_ds: xr.Dataset | None = None) -> Analysis:
         effects, ranges = analysis.effects_on_scale(ds, scales)
     sobol = (analysis.sobol_table(sobol_ds, scales) if sobol_ds is not None
              else analysis.sobol_table(ds, {}))
-    return Analysis(ds, metrics, sobol_ds, scales, effects, ranges, sobol)
+    try:
+        shares = analysis.anova_on_scales(ds, scales)
+    except analysis.NotApplicable:
+        shares = None
+    return Analysis(ds, metrics, sobol_ds, scales, effects, ranges, sobol, shares)
+
+
+def _shares(result: Analysis) -> dict[str, pd.DataFrame]:
+    """The ANOVA tables, for a section that needs them (NotApplicable leaves it out)."""
+    if result.shares is None:
+        raise analysis.NotApplicable(f"no variance shares for a {analysis.design_type(result.ds)}"
+                                     " design")
+    return result.shares
 
 
 def write_tables(study_dir: Path, result: Analysis) -> None:
@@ -303,12 +316,7 @@ def _with_index(sobol: pd.DataFrame | None, metric: str, factors: pd.Series) -> 
 def _main_shares(result: Analysis) -> dict[tuple[str, str], float]:
     """(metric, factor) -> ANOVA share on the metric's scale; empty where ANOVA does not apply."""
     out = {}
-    for metric, scale in result.scales.items():
-        scaled, name = analysis.on_scale(result.ds, metric, scale)
-        try:
-            table = analysis.anova(scaled, name)
-        except analysis.NotApplicable:
-            return {}
+    for metric, table in (result.shares or {}).items():
         out.update({(metric, s): v for s, v in zip(table["source"], table["share"],
                                                    strict=True)})
     return out
@@ -630,7 +638,8 @@ def _sobol(result: Analysis, page: Page) -> str:
 def _beside(result: Analysis) -> str:
     """The orthogonal array's main-effect shares beside S1, where they estimate the same."""
     try:
-        table = analysis.shares_beside_indices(result.ds, result.sobol)
+        table = analysis.shares_beside_indices(result.ds, result.sobol,
+                                               tables=_shares(result))
     except analysis.NotApplicable:
         return ""
     comparable = table[table["comparable"]]
@@ -676,8 +685,7 @@ def shares_figure(table: pd.DataFrame, rows: list[str]) -> plt.Figure:
 def _variance_shares(result: Analysis, page: Page) -> str:
     frames = []
     for metric, scale in result.scales.items():
-        scaled, name = analysis.on_scale(result.ds, metric, scale)
-        table = analysis.anova(scaled, name)
+        table = _shares(result)[metric].copy()
         table["metric"] = _label(result, metric) + (" (log)" if scale == analysis.LOG else "")
         frames.append(table)
     table = pd.concat(frames, ignore_index=True)
