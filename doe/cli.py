@@ -86,20 +86,16 @@ def _add_run(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from doe.runner import run_study, summary
+    from doe.runner import part_folder, run_study_parts, summary
     from doe.study import load_study
 
     start = time.perf_counter()
     study = load_study(args.study)
     folder = args.out / study.name
-    # the main design runs into <out>/<name>, a sensitivity part into <out>/<name>/sobol
-    out_dirs = [args.out] + [folder] * (len(study.parts) - 1)
     try:
-        datasets = [run_study(part, workers=args.workers, executor=args.executor,
-                              scheduler=args.scheduler, out_dir=out_dir, model=args.model,
-                              progress=args.progress, retry_failed=args.retry_failed,
-                              base_figures=part is study)
-                    for part, out_dir in zip(study.parts, out_dirs, strict=True)]
+        datasets = run_study_parts(study, workers=args.workers, executor=args.executor,
+                                   scheduler=args.scheduler, out_dir=args.out, model=args.model,
+                                   progress=args.progress, retry_failed=args.retry_failed)
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished runs are saved under {folder / 'runs'}; "
               "run the same command again to resume", file=sys.stderr)
@@ -116,10 +112,10 @@ def _run(args: argparse.Namespace) -> int:
             from doe.runner import Step
 
             with Step("drawing report", args.progress):  # seconds of figures: say so
-                path = write_report(folder, datasets[0])
+                path = write_report(folder, *datasets)  # the main part, then the Sobol one
             print(f"report: {path}")
-    for part, out_dir, ds in zip(study.parts, out_dirs, datasets, strict=True):
-        print(summary(ds, None, out_dir / part.name))
+    for part, ds in zip(study.parts, datasets, strict=True):
+        print(summary(ds, None, part_folder(study, part, args.out)))
     print(f"wall time {time.perf_counter() - start:.1f} s")
     return 0
 

@@ -525,6 +525,35 @@ def _default_model() -> Callable:
     return SolverModel(f"solver.simulate@{solver.SOURCE_HASH}")
 
 
+@dataclass
+class _Part:
+    """One design of a study on its way through the executor: where it goes, its run keys, the
+    records stored or computed so far, and the runs still to compute."""
+
+    study: Study
+    folder: Path
+    keys: list[str]
+    records: dict[str, dict]
+    pending: dict[str, Run]
+
+    @property
+    def store(self) -> RunStore:
+        return RunStore(self.folder / "runs")
+
+
+def part_folder(study: Study, part: Study, out_dir: str | Path) -> Path:
+    """Where a part of ``study`` writes: ``<out>/<name>`` for the main design, a folder of its
+    own inside it for the sensitivity part (``<out>/<name>/sobol``)."""
+    folder = Path(out_dir) / study.name
+    return folder if part is study else folder / part.name
+
+
+def _part(study: Study, folder: Path, identity: str, retry_failed: bool) -> _Part:
+    keys = [run_key(run.scene, identity) for run in study.runs]
+    records = RunStore(folder / "runs").read_all(keys)
+    return _Part(study, folder, keys, records, _pending(study.runs, keys, records, retry_failed))
+
+
 def run_study(
     study: Study | str | Path | Mapping,
     *,
@@ -535,17 +564,37 @@ def run_study(
     model: Callable | None = None,
     progress: str | None = None,
     retry_failed: bool = False,
-    base_figures: bool = True,
 ) -> xr.Dataset:
-    """Run every run of a study not stored yet, then gather them into ``<out>/<name>/study.nc``.
+    """Run every run of a study not stored yet, then gather them into ``<out>/<name>/study.nc``;
+    a sensitivity part runs on the same workers into ``<out>/<name>/sobol/`` (see
+    :func:`run_study_parts`). Returns the main design's dataset.
 
     ``workers`` processes (1: in this process) or Dask workers; ``executor`` "process",
     "dask" (with ``scheduler``, a cluster's address) or "dask-local". ``model`` replaces
     ``solver.simulate`` (then the base scene's figures are skipped). ``progress``: "bar",
     "lines", "off", or None to choose by whether stderr is a terminal. ``retry_failed`` reruns
-    stored failures. ``base_figures`` False skips the base scene's figures (a study's
-    sensitivity part shares its main part's).
+    stored failures.
     """
+    return run_study_parts(study, workers=workers, executor=executor, scheduler=scheduler,
+                           out_dir=out_dir, model=model, progress=progress,
+                           retry_failed=retry_failed)[0]
+
+
+def run_study_parts(
+    study: Study | str | Path | Mapping,
+    *,
+    workers: int = 2,
+    executor: str = "process",
+    scheduler: str | None = None,
+    out_dir: str | Path = "results",
+    model: Callable | None = None,
+    progress: str | None = None,
+    retry_failed: bool = False,
+) -> list[xr.Dataset]:
+    """:func:`run_study` for every part of the study (``Study.parts``: the main design, then
+    its sensitivity part): one compile step and one pool for all their runs, so the base
+    scene's figures are drawn beside every run and the workers start once. One dataset per
+    part, in that order."""
     if not isinstance(study, Study):
         study = load_study(study)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -553,45 +602,51 @@ def run_study(
     execute = _executor(executor, scheduler)
     if execute is _process_pool and workers == 1:
         execute = _serial
+    _mode(progress)  # a bad value fails before any work
     folder = Path(out_dir) / study.name
-    store = RunStore(folder / "runs")
     custom = model is not None
     model = model if custom else _default_model()
     identity = model_identity(model)
-    keys = [run_key(run.scene, identity) for run in study.runs]
-    records = store.read_all(keys)
-    pending = _pending(study.runs, keys, records, retry_failed)
-    _mode(progress)  # a bad value fails before any work
-    _note(progress, f"{study.name}: {len(keys)} runs, {len(keys) - len(pending)} already "
-          f"stored, {len(pending)} to compute ({executor}, {workers} workers) -> {folder}")
-    drawn = not custom and base_figures
-    figures = partial(write_base_figures, study, folder / "base") if drawn else None
-    base = _base_figures_scene(study, folder / "base") if drawn else None
+    parts = [_part(part, part_folder(study, part, out_dir), identity, retry_failed)
+             for part in study.parts]
+    for part in parts:
+        stored = len(part.keys) - len(part.pending)
+        _note(progress, f"{part.study.name}: {len(part.keys)} runs, {stored} already stored, "
+              f"{len(part.pending)} to compute ({executor}, {workers} workers) -> {part.folder}")
+    figures = None if custom else partial(write_base_figures, study, folder / "base")
+    base = None if custom else _base_figures_scene(study, folder / "base")
+    owner = {id(run): part for part in parts for run in part.pending.values()}
+    runs = [run for part in parts for run in part.pending.values()]
     kernels = [] if custom else kernel_scenes(
-        [run.scene for run in pending.values()] + ([base] if base is not None else []))
-    items = execute(list(pending.values()), model, workers, scheduler, figures, kernels)
+        [run.scene for run in runs] + ([base] if base is not None else []))
+    items = execute(runs, model, workers, scheduler, figures, kernels)
+    total = sum(len(part.keys) for part in parts)
     meter = None
     try:
         if kernels:
             _compile_step(items, progress)
         # the meter starts now: its rate and ETA count the runs alone, not the compile
-        meter = Progress(len(keys), len(keys) - len(pending), progress, study.name)
+        meter = Progress(total, total - len(runs), progress, study.name)
         for run, record in items:
             if run is None:  # the figures' outcome
                 if record:
                     meter.note(record)
                 continue
+            part = owner[id(run)]  # the executors hand back the Run objects they were given
             record.update(model=identity, scene=run.scene)
-            store.write(keys[run.index], record)
-            records[keys[run.index]] = record
+            part.store.write(part.keys[run.index], record)
+            part.records[part.keys[run.index]] = record
             meter.update(record["status"] == "failed")
     finally:
         if meter is not None:
             meter.close()
         items.close()  # an interrupted compile step: the executor stops its workers
-    ds = build_dataset(study, [records[key] for key in keys], keys)
-    write_dataset(ds, folder)
-    return ds
+    datasets = []
+    for part in parts:
+        ds = build_dataset(part.study, [part.records[key] for key in part.keys], part.keys)
+        write_dataset(ds, part.folder)
+        datasets.append(ds)
+    return datasets
 
 
 def _note(progress: str | None, text: str) -> None:
