@@ -99,7 +99,7 @@ class Study:
 
     @property
     def parts(self) -> tuple[Study, ...]:
-        """The study and its sensitivity part, if any: each run by ``run_study`` in turn."""
+        """The study and its sensitivity part, if any (``run_study_parts`` runs them together)."""
         return (self,) if self.sensitivity is None else (self, self.sensitivity)
 
     @property
