@@ -554,30 +554,11 @@ def _part(study: Study, folder: Path, identity: str, retry_failed: bool) -> _Par
     return _Part(study, folder, keys, records, _pending(study.runs, keys, records, retry_failed))
 
 
-def run_study(
-    study: Study | str | Path | Mapping,
-    *,
-    workers: int = 2,
-    executor: str = "process",
-    scheduler: str | None = None,
-    out_dir: str | Path = "results",
-    model: Callable | None = None,
-    progress: str | None = None,
-    retry_failed: bool = False,
-) -> xr.Dataset:
+def run_study(study: Study | str | Path | Mapping, **options: Any) -> xr.Dataset:
     """Run every run of a study not stored yet, then gather them into ``<out>/<name>/study.nc``;
-    a sensitivity part runs on the same workers into ``<out>/<name>/sobol/`` (see
-    :func:`run_study_parts`). Returns the main design's dataset.
-
-    ``workers`` processes (1: in this process) or Dask workers; ``executor`` "process",
-    "dask" (with ``scheduler``, a cluster's address) or "dask-local". ``model`` replaces
-    ``solver.simulate`` (then the base scene's figures are skipped). ``progress``: "bar",
-    "lines", "off", or None to choose by whether stderr is a terminal. ``retry_failed`` reruns
-    stored failures.
-    """
-    return run_study_parts(study, workers=workers, executor=executor, scheduler=scheduler,
-                           out_dir=out_dir, model=model, progress=progress,
-                           retry_failed=retry_failed)[0]
+    a sensitivity part runs on the same workers into ``<out>/<name>/sobol/``. The options are
+    :func:`run_study_parts`'s. Returns the main design's dataset."""
+    return run_study_parts(study, **options)[0]
 
 
 def run_study_parts(
@@ -591,10 +572,18 @@ def run_study_parts(
     progress: str | None = None,
     retry_failed: bool = False,
 ) -> list[xr.Dataset]:
-    """:func:`run_study` for every part of the study (``Study.parts``: the main design, then
-    its sensitivity part): one compile step and one pool for all their runs, so the base
-    scene's figures are drawn beside every run and the workers start once. One dataset per
-    part, in that order."""
+    """Run every run of every part of a study (``Study.parts``: the main design, then its
+    sensitivity part) not stored yet, then gather each part into its ``study.nc``
+    (:func:`part_folder`); one dataset per part, in that order. One compile step and one pool
+    serve all their runs, so the base scene's figures are drawn beside every run and the
+    workers start once.
+
+    ``workers`` processes (1: in this process) or Dask workers; ``executor`` "process",
+    "dask" (with ``scheduler``, a cluster's address) or "dask-local". ``model`` replaces
+    ``solver.simulate`` (then the base scene's figures are skipped). ``progress``: "bar",
+    "lines", "off", or None to choose by whether stderr is a terminal. ``retry_failed`` reruns
+    stored failures.
+    """
     if not isinstance(study, Study):
         study = load_study(study)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
