@@ -259,9 +259,9 @@ def _read(study: Mapping | str | Path) -> tuple[dict, str | None, str | None]:
         data = study
         sha256 = path = None
     else:
-        data = read_yaml(study, "study", EXAMPLE, StudyError)
+        data, content = read_yaml(study, "study", EXAMPLE, StudyError)
         path = str(study)
-        sha256 = hashlib.sha256(Path(study).read_bytes()).hexdigest()
+        sha256 = hashlib.sha256(content).hexdigest()  # of the bytes parsed, read once
     where = path or "study"
     if isinstance(data, Mapping) and "study" not in data and _is_scene(data):
         if path is None:

@@ -35,9 +35,11 @@ def did_you_mean(guesses: Iterable[str]) -> str:
     return f"; did you mean {' or '.join(map(repr, guesses))}?" if guesses else ""
 
 
-def read_yaml(path: str | Path, kind: str, example: str, error: type[InputError]) -> Any:
-    """The data of a YAML ``kind`` file ("scene", "study"); ``error`` says in one line what is
-    wrong with the file (absent, a folder, empty, not text, not YAML) and points at ``example``."""
+def read_yaml(path: str | Path, kind: str, example: str,
+              error: type[InputError]) -> tuple[Any, bytes]:
+    """The data of a YAML ``kind`` file ("scene", "study") and the bytes it was read from (for
+    a hash of the very content parsed); ``error`` says in one line what is wrong with the file
+    (absent, a folder, empty, not text, not YAML) and points at ``example``."""
     path = Path(path)
     if path.is_dir():
         raise error(f"{path}: is a folder, not a {kind} file (e.g. {example})")
@@ -61,7 +63,7 @@ def read_yaml(path: str | Path, kind: str, example: str, error: type[InputError]
         raise error(f"{path}: not valid YAML: {' '.join(str(bad).split())}") from None
     if data is None:  # nothing, or only comments
         raise error(f"{path}: empty file; a {kind} needs a '{kind}:' section, see {example}")
-    return data
+    return data, content
 
 
 def _where(error: yaml.MarkedYAMLError) -> str:

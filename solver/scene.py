@@ -335,7 +335,7 @@ def read_scene_mapping(scene: Mapping | str | Path) -> dict:
     where = "scene"
     if isinstance(scene, str | Path):
         where = str(scene)
-        data = read_yaml(scene, "scene", EXAMPLE, SceneError)
+        data, _ = read_yaml(scene, "scene", EXAMPLE, SceneError)
     else:
         data = scene
     if not isinstance(data, Mapping):
