@@ -394,3 +394,16 @@ def test_cached_machine_code_is_dropped_when_any_solver_source_changes(tmp_path)
     (tmp_path / "drag.py").write_text("cd = 0.9\n")  # a module the kernel inlines
     drop_stale_machine_code(tmp_path)
     assert not any(f.exists() for f in compiled)
+
+
+def test_stable_argsort_is_numpys_stable_argsort():
+    """The kernel's own merge sort (numba's sorts cost seconds of compile) against numpy's
+    mergesort: the same permutation, ties in their given order, at sizes around powers of 2."""
+    import numpy as np
+
+    from solver.kernel import stable_argsort
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2, 3, 7, 8, 9, 64, 65, 1000):
+        key = rng.integers(0, max(1, n // 3), n).astype(np.int64)  # many ties
+        assert np.array_equal(stable_argsort(key), np.argsort(key, kind="mergesort")), n
