@@ -125,10 +125,6 @@ def log_metrics(ds: xr.Dataset, metrics: list[str] | str | None = None) -> xr.Da
     return out
 
 
-def log_metric_names(ds: xr.Dataset) -> list[str]:
-    return [str(v) for v in ds.data_vars if str(v).startswith("log10_")]
-
-
 def runs(ds: xr.Dataset, metrics: list[str] | None = None) -> pd.DataFrame:
     """One row per run: point, replicate, factors, status, and the metrics (NaN where failed)."""
     metrics = metric_names(ds, metrics)
