@@ -288,6 +288,15 @@ def test_sobol_drops_base_samples_with_failed_runs_and_converges():
     assert st1.loc[256, "conf"] < st1.loc[8, "conf"]
 
 
+def test_sobol_widths_are_the_widest_intervals_of_the_first_n_base_samples():
+    ds = sobol_dataset(1024, False)
+    widths = analysis.sobol_widths(ds, {"y": analysis.LINEAR}, n_steps=(64, 1024))
+    for n in (64, 1024):
+        si = analysis.sobol_indices(ds, "y", n_base=n)
+        assert widths.loc[("y", "linear"), n] == pytest.approx(2 * si["conf"].max())
+    assert widths.loc[("y", "linear"), 1024] < widths.loc[("y", "linear"), 64] / 2  # ~ 1/sqrt(N)
+
+
 # ---------------------------------------------------------------------------------------------
 # Morris
 
