@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -40,24 +41,25 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     clock_start = time.perf_counter()
     sc = load_scene(scene)
     nozzle = Nozzle(sc)
+    on = kernel_switches(sc)
     flow = None
-    if sc.drag and sc.jet:
+    if on.flow:
         flow = flow_table_for(nozzle.k, sc.half_width / sc.nozzle_radius,
                               0.5 * sc.shot_diameter / sc.nozzle_radius,
                               sc.standoff / sc.nozzle_radius, terms=sc.flow_terms).arrays()
     drag = None
-    if sc.drag:
+    if on.drag:
         drag = K.Drag(sc.shot_diameter, sc.air_density, sc.air_viscosity,
                       inertia_factor(sc.density_ratio, sc.added_mass), sc.density_ratio)
     contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT,
-                          ALL_PAIRS_MAX[sc.dimension]) if sc.shot_collisions else None
+                          ALL_PAIRS_MAX[sc.dimension]) if on.contacts else None
     params = _params(sc, nozzle)
     counters = np.zeros(M.N_COUNTERS)
-    hist = np.zeros((len(HISTOGRAMS), sc.bins)) if sc.histograms else None
+    hist = np.zeros((len(HISTOGRAMS), sc.bins)) if on.histograms else None
     ranges = M.histogram_ranges(sc.half_width, sc.velocity_max, sc.height_max)
-    impact_log = M.new_log(12) if sc.events else None
-    collision_log = M.new_log(12) if sc.events and sc.shot_collisions else None
-    trajectory_log = M.new_log(5) if sc.trajectories > 0 else None
+    impact_log = M.new_log(12) if on.impact_log else None
+    collision_log = M.new_log(12) if on.collision_log else None
+    trajectory_log = M.new_log(5) if on.trajectory_log else None
 
     times, states = nozzle.sample(CHUNK_SHOTS)
     state = K.new_state(min(sc.shots, 1024))
@@ -99,12 +101,30 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     return result
 
 
-def kernel_variant(scene: Mapping | str | Path | Scene) -> tuple[bool, ...]:
-    """Which compiled specialisation of the kernel a scene runs: the None-ness of each optional
-    kernel argument, as simulate() decides it (numba compiles each combination once)."""
-    sc = load_scene(scene, warn=False)  # a question about the scene, not a run of it
-    return (sc.drag and sc.jet, sc.drag, sc.shot_collisions, sc.histograms, sc.events,
-            sc.events and sc.shot_collisions, sc.trajectories > 0)
+class KernelSwitches(NamedTuple):
+    """Which optional kernel arguments a scene passes (the others are None, and numba prunes
+    the code they guard): simulate() builds each one that is on, and the combination is the
+    compiled specialisation the scene runs."""
+
+    flow: bool
+    drag: bool
+    contacts: bool
+    histograms: bool
+    impact_log: bool
+    collision_log: bool
+    trajectory_log: bool
+
+
+def kernel_switches(sc: Scene) -> KernelSwitches:
+    return KernelSwitches(flow=sc.drag and sc.jet, drag=sc.drag, contacts=sc.shot_collisions,
+                          histograms=sc.histograms, impact_log=sc.events,
+                          collision_log=sc.events and sc.shot_collisions,
+                          trajectory_log=sc.trajectories > 0)
+
+
+def kernel_variant(scene: Mapping | str | Path | Scene) -> KernelSwitches:
+    """Which compiled specialisation of the kernel a scene runs (numba compiles each once)."""
+    return kernel_switches(load_scene(scene, warn=False))  # a question, not a run: no warning
 
 
 def kernels_cached() -> bool:
