@@ -719,7 +719,8 @@ def baseline_shots(scene: Mapping, shots: int, rtol: float = 1e-3, atol: float =
     radius_n = sc.nozzle_radius
     k, wc = nozzle.k, nozzle.centreline_velocity
     terms = sc.flow_terms or DEFAULT_TERMS  # air_velocity's default: what a user would call
-    table = scene_flow_table(sc, nozzle).arrays() if flow == "table" else None
+    table, table_length = scene_flow_table(sc, nozzle) if flow == "table" else (None, 1.0)
+    table = None if table is None else table.arrays()
     factor = inertia_factor(sc.density_ratio, sc.added_mass)
     g = effective_gravity(sc.gravity, sc.density_ratio, sc.added_mass)
     d, rho, mu, ratio = sc.shot_diameter, sc.air_density, sc.air_viscosity, sc.density_ratio
@@ -733,7 +734,7 @@ def baseline_shots(scene: Mapping, shots: int, rtol: float = 1e-3, atol: float =
                                   k, sc.standoff / radius_n, sc.wall_jet, terms)
             ur, uz = float(ur[0]) * wc, float(uz[0]) * wc
         else:
-            ur, uz = interpolate(table, r / radius_n, z / radius_n)
+            ur, uz = interpolate(table, r / table_length, z / table_length)
             ur, uz = ur * wc, uz * wc
         if r > 0.0:
             return ur * x / r, ur * y / r, uz

@@ -43,6 +43,7 @@ import pandas as pd
 
 from doe.dataset import measured_stamp
 from solver import simulate
+from solver.flow import JET_TABLE_NR, JET_TABLE_NZ
 from solver.scene import with_paths
 from solver.sizes import sphere_mass
 from solver.step import DEFAULT_TOLERANCE, STEP_PER_DRAG_TIME
@@ -114,24 +115,37 @@ def observed_order(steps, errors) -> float:
 
 
 @contextlib.contextmanager
-def flow_table_resolution(nr: int, nz: int) -> Iterator[None]:
-    """Within the block, simulate() in this process tabulates the flow at nr x nz nodes.
+def flow_table_resolution(nr: int, nz: int, table: str = "jet") -> Iterator[None]:
+    """Within the block, simulate() in this process tabulates the flow at nr x nz nodes: the
+    jet table that scenes share (``table="jet"``), or, with ``table="own"``, each scene's own
+    table over its plate and stand-off (nozzle radii; the floors of the integrator studies).
 
-    The table resolution is not a scene key; this swaps the table builder that
-    ``solver.simulation`` calls (and restores it), for the resolution curves only.
+    The table resolution is not a scene key; this swaps what ``solver.simulation`` calls (and
+    restores it), for the resolution curves only.
     """
     import solver.simulation as simulation
 
-    original = simulation.flow_table_for
+    saved = simulation.flow_table_for, simulation.jet_table_covers, simulation.jet_table_arguments
+    original, _, jet_arguments = saved
 
     def resized(*args, **kwargs):
         return original(*args, **{**kwargs, "nr": nr, "nz": nz})
 
     simulation.flow_table_for = resized
+    if table == "own":
+        simulation.jet_table_covers = lambda r_max, z_max: False
+    elif table == "jet":
+        def jet_resized():
+            args, kwargs = jet_arguments()
+            return args, {**kwargs, "nr": nr, "nz": nz}
+        simulation.jet_table_arguments = jet_resized
+    else:
+        raise ValueError(f"table must be 'jet' or 'own', got {table!r}")
     try:
         yield
     finally:
-        simulation.flow_table_for = original
+        (simulation.flow_table_for, simulation.jet_table_covers,
+         simulation.jet_table_arguments) = saved
 
 
 # --------------------------------------------------------------------------------------------
@@ -232,8 +246,9 @@ def single_shot_convergence(shots: int = 12, steps=SHOT_STEPS_US, integrators=("
     The first ``shots`` shots of the reference scene's nozzle are injected at t = 0 with shot-
     shot collisions off, so each flies alone. Errors are rms over the shots: normal impact
     velocity [m/s], impact position x [m] and absorbed energy (relative). ``seconds`` is the
-    median wall time of the run of all the shots. ``table``: (nr, nz) of the flow table instead
-    of the default 512 x 256 (whose interpolation error floors the errors at ~3e-6 m/s).
+    median wall time of the run of all the shots. ``table``: (nr, nz) of a table of the scene's
+    own instead of the shared jet table (whose interpolation error floors the errors at ~3e-6
+    m/s).
     """
     from solver.scene import load_scene
 
@@ -249,7 +264,8 @@ def single_shot_convergence(shots: int = 12, steps=SHOT_STEPS_US, integrators=("
         ref_energy = 0.5 * mass * ref_vz**2 * (1 - 0.5**2)
         for integrator, step in itertools.product(integrators, steps):
             scene = _with_step(base, step, integrator=integrator)
-            with (flow_table_resolution(*table) if table else contextlib.nullcontext()):
+            with (flow_table_resolution(*table, table="own") if table
+                  else contextlib.nullcontext()):
                 res = simulate(scene)
             first = res.impacts[res.impacts["first"]].sort_values("shot")
             index = first.shot.to_numpy()
@@ -474,7 +490,7 @@ def tolerance_summary(table: pd.DataFrame) -> pd.DataFrame:
 # convergence: the flow
 # --------------------------------------------------------------------------------------------
 
-TABLE_SIZES = ((64, 32), (128, 64), (256, 128), (512, 256), (1024, 512), (2048, 1024))
+TABLE_SIZES = ((256, 40), (512, 80), (1024, 160), (2048, 320), (4096, 640))  # the jet table's
 FLOW_SCENES = {"reference": {},
                "worst corner (d 0.5, D 6.4, H 60)": {"shot": {"diameter_mm": 0.5},
                                                     "nozzle": {"diameter_mm": 6.4,
@@ -493,14 +509,15 @@ def _table_args(scene: Mapping) -> tuple[float, float, float, float]:
 
 def table_convergence(sizes=TABLE_SIZES, samples: int = 3000, shots: int = 12,
                       step_us: float = 25.0) -> pd.DataFrame:
-    """Table resolution: the field's error against a 6000-term series (``table_error``), the
-    build time, and the change of the single shots' impact velocities against the finest table
-    (same shots and step, so the step error cancels)."""
-    from solver.flow import build_flow_table, table_error
+    """The jet table's resolution: the field's error against a 6000-term series
+    (``table_error``), the build time, and the change of each scene's single shots' impact
+    velocities against the finest table (same shots and step, so the step error cancels)."""
+    from solver.flow import build_flow_table, jet_table_arguments, table_error
 
     rows = []
+    args, jet_kwargs = jet_table_arguments()
+    grading = jet_kwargs["grading"]
     for name, extra in FLOW_SCENES.items():
-        args = _table_args(extra)
         states = nozzle_states(extra, shots)
         scene = _with_step(_injected(extra, states), step_us)
         velocities = {}
@@ -511,9 +528,10 @@ def table_convergence(sizes=TABLE_SIZES, samples: int = 3000, shots: int = 12,
             velocities[nr, nz] = first.set_index("shot").vz
         finest = velocities[sizes[-1]]
         for nr, nz in sizes:
-            build_flow_table(*args, nr=nr, nz=nz)  # warm
-            seconds = min(build_flow_table(*args, nr=nr, nz=nz).build_seconds for _ in range(3))
-            error = table_error(build_flow_table(*args, nr=nr, nz=nz), samples=samples)
+            build = {"nr": nr, "nz": nz, "grading": grading}
+            build_flow_table(*args, **build)  # warm
+            seconds = min(build_flow_table(*args, **build).build_seconds for _ in range(3))
+            error = table_error(build_flow_table(*args, **build), samples=samples)
             change = (velocities[nr, nz] - finest).dropna()
             rows.append({"scene": name, "nr": nr, "nz": nz, "build_seconds": seconds,
                          "max_error_wc": error["max"], "rms_error_wc": error["rms"],
@@ -831,12 +849,13 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
            "Every corner: `tolerance_corners.csv`.", ""]
 
     # the flow
-    sizes = TABLE_SIZES[1:5] if quick else TABLE_SIZES
+    sizes = TABLE_SIZES[:4] if quick else TABLE_SIZES
     tables = table_convergence(sizes, samples=1000 if quick else 3000, shots=shots)
     tables.to_csv(out_dir / "flow_table_convergence.csv", index=False)
     series = [(f"{s} field max", p.build_seconds, p.max_error_wc)
               for s, p in tables.groupby("scene", sort=False)]
-    marks = [("default 512 x 256", p[p.nr == 512].build_seconds, p[p.nr == 512].max_error_wc)
+    marks = [(f"default {JET_TABLE_NR} x {JET_TABLE_NZ}", p[p.nr == JET_TABLE_NR].build_seconds,
+              p[p.nr == JET_TABLE_NR].max_error_wc)
              for _, p in tables.groupby("scene", sort=False)][:1]
     _plot(out_dir / "flow_table_convergence.png",
           "Flow table resolution against a 6000-term series", "table build time [s]",

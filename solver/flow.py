@@ -29,8 +29,12 @@ finite differences of the stream function. (Its round-off near the axis is ~eps 
 at z = 0 with 2000 terms.)
 
 For the shot kernel: `flow_table_for(k, r_max, z_min, z_max)` (cached) gives a `FlowTable`; pass
-`table.arrays()` to the njit kernel and call `interpolate(table, r, z)` with r, z in nozzle
-radii; it returns (u_r, u_z) in W_c units (multiply by W_c). u_r is the radial component: in 3D
+`table.arrays()` to the njit kernel and call `interpolate(table, r, z)` with r, z in the table's
+length unit; it returns (u_r, u_z) in W_c units (multiply by W_c). The inviscid field is a
+function of r / sqrt(k) and z / sqrt(k) alone, so scenes share one table in the jet's own unit
+R sqrt(k) (`jet_table_arguments`, built with k = 1); a scene beyond its extent, with the
+decaying wall jet (which depends on H/R too) or with `solver.flow_terms` gets its own table in
+nozzle radii. u_r is the radial component: in 3D
 u_x = u_r x / r, u_y = u_r y / r; in 2D u_x = sign(x) u_r(|x|). Positions outside the table are
 clamped to it (r > r_max reads r_max, z < z_min reads z_min). Defaults and the error/time
 figures behind them: `print_default_errors()`.
@@ -449,6 +453,21 @@ DEFAULT_NR = 512
 DEFAULT_NZ = 256
 DEFAULT_WALL_SCALE = 0.05
 
+# The jet table. The inviscid field depends on r and z only through r / sqrt(k) and z / sqrt(k):
+# the series has x = 2 r^2 / k and lambda_n z = sqrt(8 n) z / sqrt(k), and its coefficients do
+# not depend on k. So in the jet's own length unit, R sqrt(k), one table serves every scene
+# within its extent, instead of a table per (k, r_max, z_min, z_max) that a Sobol sample
+# rebuilds at almost every point (4-17 ms each). Extent: Table 2 reaches r / (R sqrt k) = 16.6
+# at a 100 mm plate (D 6.4, H 60) and z / (R sqrt k) = 18.4 at the nozzle (D 6.4, H 180).
+# Resolution, measured by `table_error` (6000 samples): max 4.3e-5 W_c, rms 5.3e-6, finer than
+# the reference scene's own 512 x 256 table (max 9.9e-5) and every Table 2 corner's; 1024 x 256:
+# max 1.5e-4. Build 0.2 s once per process (950 terms), 10 MB.
+JET_TABLE_R_MAX = 24.0  # in R sqrt(k)
+JET_TABLE_Z_MAX = 20.0
+JET_TABLE_NR = 2048
+JET_TABLE_NZ = 320
+JET_TABLE_WALL_SCALE = 0.02  # node spacing ~ (z + 0.02): as fine at the plate as a scene's own
+
 
 def default_grading(z_min: float, z_max: float, wall_scale: float = DEFAULT_WALL_SCALE) -> float:
     """Grading g with node spacing proportional to (z - z_min + wall_scale)."""
@@ -712,6 +731,23 @@ def flow_table_for(
         None if grading is None else _round(grading), None if terms is None else int(terms),
         float(taper), str(wall_jet),
     )
+
+
+def jet_length(nozzle_radius: float, k: float) -> float:
+    """The jet's own length unit R sqrt(k) [units of nozzle_radius]: the jet table's."""
+    return nozzle_radius * math.sqrt(k)
+
+
+def jet_table_covers(r_max: float, z_max: float) -> bool:
+    """Whether the jet table reaches (r_max, z_max), in units of R sqrt(k)."""
+    return r_max <= JET_TABLE_R_MAX and z_max <= JET_TABLE_Z_MAX
+
+
+def jet_table_arguments() -> tuple[tuple, dict]:
+    """(args, kwargs) of `flow_table_for` that give the jet table (k = 1, from the plate)."""
+    return ((1.0, JET_TABLE_R_MAX, 0.0, JET_TABLE_Z_MAX),
+            {"nr": JET_TABLE_NR, "nz": JET_TABLE_NZ,
+             "grading": default_grading(0.0, JET_TABLE_Z_MAX, JET_TABLE_WALL_SCALE)})
 
 
 def print_default_errors(samples: int = 6000) -> None:

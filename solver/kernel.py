@@ -50,7 +50,7 @@ REORDER_BOX_RADII = 16.0
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 
 Params = namedtuple("Params", [
-    "step", "order", "radius", "mass", "half_width", "standoff", "inv_nozzle_radius",
+    "step", "order", "radius", "mass", "half_width", "standoff", "inv_flow_length",
     "centreline_velocity", "gx", "gy", "gz", "restitution", "rest_speed", "max_time",
 ])
 Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
@@ -156,7 +156,7 @@ def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter):
     fz = 0.0
     if flow is not None:
         r = math.sqrt(x * x + y * y)
-        ur, uz = interpolate(flow, r * p.inv_nozzle_radius, z * p.inv_nozzle_radius)
+        ur, uz = interpolate(flow, r * p.inv_flow_length, z * p.inv_flow_length)
         fz = uz * p.centreline_velocity
         if r > 0.0:
             scale = ur * p.centreline_velocity / r

@@ -16,7 +16,13 @@ from solver import metrics as M
 from solver import raster as R
 from solver import surface as S
 from solver.drag import RE_TABLE_MAX, effective_gravity, inertia_factor
-from solver.flow import FlowTable, flow_table_for
+from solver.flow import (
+    FlowTable,
+    flow_table_for,
+    jet_length,
+    jet_table_arguments,
+    jet_table_covers,
+)
 from solver.nozzle import Nozzle
 from solver.queue import new_queue
 from solver.result import DERIVED_HISTOGRAMS, HISTOGRAMS, Histogram, SimulationResult
@@ -45,14 +51,15 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     sc = load_scene(scene)
     nozzle = Nozzle(sc)
     on = kernel_switches(sc)
-    flow = scene_flow_table(sc, nozzle).arrays() if on.flow else None
+    flow, flow_length = scene_flow_table(sc, nozzle) if on.flow else (None, 1.0)
+    flow = None if flow is None else flow.arrays()
     drag = None
     if on.drag:
         drag = K.Drag(sc.shot_diameter, sc.air_density, sc.air_viscosity,
                       inertia_factor(sc.density_ratio, sc.added_mass), sc.density_ratio)
     contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT,
                           ALL_PAIRS_MAX[sc.dimension]) if on.contacts else None
-    params = _params(sc, nozzle)
+    params = _params(sc, nozzle, flow_length)
     counters = np.zeros(M.N_COUNTERS)
     hist = np.zeros((len(HISTOGRAMS), sc.bins)) if on.histograms else None
     ranges = M.histogram_ranges(sc.half_width, sc.velocity_max, sc.height_max)
@@ -117,12 +124,19 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     return result
 
 
-def scene_flow_table(sc: Scene, nozzle: Nozzle) -> FlowTable:
-    """The flow table a scene's run interpolates (cached: the runs of a study share it)."""
+def scene_flow_table(sc: Scene, nozzle: Nozzle) -> tuple[FlowTable, float]:
+    """(table, length [m]): the flow table a scene's run interpolates, with positions in units
+    of length. Cached: the jet table, in the jet's own unit R sqrt(k), serves every inviscid
+    scene it covers; other scenes get their own table in nozzle radii, shared by their runs."""
+    unit = jet_length(sc.nozzle_radius, nozzle.k)
+    if (sc.wall_jet == "inviscid" and sc.flow_terms is None
+            and jet_table_covers(sc.half_width / unit, sc.standoff / unit)):
+        args, kwargs = jet_table_arguments()
+        return flow_table_for(*args, **kwargs), unit
     return flow_table_for(nozzle.k, sc.half_width / sc.nozzle_radius,
                           0.5 * sc.diameters[0] / sc.nozzle_radius,  # the smallest shot
                           sc.standoff / sc.nozzle_radius, terms=sc.flow_terms,
-                          wall_jet=sc.wall_jet)
+                          wall_jet=sc.wall_jet), sc.nozzle_radius
 
 
 class KernelSwitches(NamedTuple):
@@ -173,7 +187,7 @@ def compile_kernel(scene: Mapping) -> bool:
     return sum(K.run.stats.cache_misses.values()) > before
 
 
-def _params(sc: Scene, nozzle: Nozzle) -> K.Params:
+def _params(sc: Scene, nozzle: Nozzle, flow_length: float) -> K.Params:
     gx, gy, gz = effective_gravity(sc.gravity, sc.density_ratio, sc.added_mass)
     emission_end = 0.0 if sc.initial_states is not None else sc.shots / nozzle.rate
     return K.Params(
@@ -183,7 +197,7 @@ def _params(sc: Scene, nozzle: Nozzle) -> K.Params:
         mass=sc.shot_mass,
         half_width=sc.half_width,
         standoff=sc.standoff,
-        inv_nozzle_radius=1.0 / sc.nozzle_radius,
+        inv_flow_length=1.0 / flow_length,
         centreline_velocity=nozzle.centreline_velocity,
         gx=gx, gy=gy, gz=gz,
         restitution=sc.restitution,

@@ -469,3 +469,45 @@ def test_default_air_is_the_inviscid_field():
     assert decaying.wall_jet == "decaying" and not np.array_equal(decaying.u_r, default.u_r)
     with pytest.raises(ValueError, match="wall_jet must be one of inviscid, decaying"):
         flow.build_flow_table(*args, wall_jet="viscous")
+
+
+# ------------------------------------------------------------------------------ the jet table
+
+
+def test_field_is_one_function_of_r_and_z_over_sqrt_k():
+    # the similarity the shared jet table rests on: u(r, z; k) = u(r / sqrt k, z / sqrt k; 1),
+    # each side summed by the series itself (converged to 1e-12 W_c)
+    rng = np.random.default_rng(4)
+    for k in K_TABLE2:
+        r, z = rng.uniform(0, 30, 300), rng.uniform(0, 25, 300)
+        ur, uz = flow.jet_velocity(r, z, k)
+        ur1, uz1 = flow.jet_velocity(r / math.sqrt(k), z / math.sqrt(k), 1.0)
+        assert np.max(np.abs(ur - ur1)) < 1e-11 and np.max(np.abs(uz - uz1)) < 1e-11
+
+
+def test_jet_table_is_as_fine_as_a_scenes_own_table():
+    args, kwargs = flow.jet_table_arguments()
+    jet = flow.flow_table_for(*args, **kwargs)
+    assert jet is flow.flow_table_for(*args, **kwargs)  # built once per process
+    error = flow.table_error(jet, samples=3000)
+    own = flow.table_error(flow.build_flow_table(K_REF, 100 / 4.75, 0.59 / 4.75, 120 / 4.75),
+                           samples=3000)
+    assert error["max"] < own["max"] and error["max"] < 1e-4  # measured 4.3e-5, own 9.9e-5
+
+
+def test_scenes_share_the_jet_table_within_its_extent():
+    from solver.nozzle import Nozzle
+    from solver.scene import load_scene
+    from solver.simulation import scene_flow_table
+
+    def table_of(extra):
+        sc = load_scene(extra, warn=False)
+        return scene_flow_table(sc, Nozzle(sc))
+
+    (a, unit_a), (b, unit_b) = table_of({}), table_of({"nozzle": {"standoff_mm": 60.0}})
+    assert a is b and unit_a == pytest.approx(4.75e-3 * math.sqrt(K_REF))
+    assert unit_b == pytest.approx(4.75e-3 * math.sqrt(flow.jet_width(60 / 4.75)))
+    for own in ({"air": {"wall_jet": "decaying"}}, {"plate": {"half_width_mm": 2000.0}},
+                {"solver": {"flow_terms": 400}}):
+        table, unit = table_of(own)
+        assert table is not a and unit == pytest.approx(4.75e-3)  # in nozzle radii
