@@ -43,6 +43,9 @@ def jet_parameters(scene: Scene) -> tuple[float, float]:
     return k, scene.exit_velocity / mean_exit_factor(k, scene.dimension)
 
 
+STREAMS = ("position", "azimuth", "angle", "jitter", "tilt_azimuth", "size")
+
+
 @dataclass
 class Nozzle:
     """Draws shots in emission order; ``sample(count)`` continues where the last call stopped."""
@@ -51,12 +54,18 @@ class Nozzle:
 
     def __post_init__(self) -> None:
         # spawn(n) children are fixed by index: a stream added at the end leaves the others
-        streams = np.random.SeedSequence(self.scene.seed).spawn(6)
-        (self._position, self._azimuth, self._angle, self._jitter, self._tilt_azimuth,
-         self._size) = (np.random.default_rng(s) for s in streams)
+        self._streams = np.random.SeedSequence(self.scene.seed).spawn(len(STREAMS))
+        self._generators: dict[str, np.random.Generator] = {}
         self.k, self.centreline_velocity = jet_parameters(self.scene)
         self.rate = emission_rate(self.scene)
         self.emitted = 0
+
+    def _stream(self, name: str) -> np.random.Generator:
+        """The generator of one stream, made when first drawn from (a 2D scene without jitter
+        or sizes draws from half of them)."""
+        if name not in self._generators:
+            self._generators[name] = np.random.default_rng(self._streams[STREAMS.index(name)])
+        return self._generators[name]
 
     def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:
         """(times (count,), states (count, 6) = x, y, z, vx, vy, vz) of the next count shots;
@@ -72,29 +81,30 @@ class Nozzle:
             return np.zeros(count), states
         times = np.arange(first, first + count) / self.rate
         radius = s.nozzle_radius
-        u = self._position.random(count)
+        u = self._stream("position").random(count)
         if s.dimension == 2:
             rho = 2.0 * u - 1.0  # signed exit position / R, uniform on the segment
             radial = np.stack([np.sign(rho), np.zeros(count)], axis=1)
             tangent = np.stack([np.zeros(count), np.ones(count)], axis=1)
         else:
             rho = np.sqrt(u)  # uniform over the disk's area
-            phi = 2.0 * np.pi * self._azimuth.random(count)
+            phi = 2.0 * np.pi * self._stream("azimuth").random(count)
             radial = np.stack([np.cos(phi), np.sin(phi)], axis=1)
             tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
         spread = np.abs(rho)
         speed = self.centreline_velocity * np.exp(-rho**2 / self.k)
-        speed *= 1.0 + s.speed_jitter * self._jitter.standard_normal(count)
+        if s.speed_jitter:  # (0: the stream is not drawn; no other stream depends on it)
+            speed *= 1.0 + s.speed_jitter * self._stream("jitter").standard_normal(count)
         # tilt away from the axis: mean divergence and random spread both grow with |r0|/R. The
         # random tilt's polar angle is |N(0, s)| in both dimensions (the 2D model's Gaussian is
         # its section), pointing radially outward or inward in 2D and at a uniform azimuth about
         # the radial direction in 3D: two Gaussian tilt axes would make it Rayleigh, 1.4x wider
         # drawn in pairs, one kept: the stream stays as it was, and so do the 2D shots
-        normal = self._angle.standard_normal((count, 2))[:, 0]
+        normal = self._stream("angle").standard_normal((count, 2))[:, 0]
         if s.dimension == 2:
             random_tilt = normal[:, None] * radial
         else:
-            psi = 2.0 * np.pi * self._tilt_azimuth.random(count)
+            psi = 2.0 * np.pi * self._stream("tilt_azimuth").random(count)
             random_tilt = np.abs(normal)[:, None] * (np.cos(psi)[:, None] * radial
                                                      + np.sin(psi)[:, None] * tangent)
         tilt = (s.divergence_edge * spread)[:, None] * radial
@@ -105,7 +115,8 @@ class Nozzle:
         lateral = speed * np.sin(theta)
         states = np.empty((count, 7 if s.sized else 6))
         if s.sized:  # each shot's class, by number: the classes' mass shares are their fractions
-            states[:, 6] = self._size.choice(len(s.diameters), size=count, p=s.number_fractions)
+            states[:, 6] = self._stream("size").choice(len(s.diameters), size=count,
+                                                       p=s.number_fractions)
         states[:, 0] = rho * radius if s.dimension == 2 else rho * radius * radial[:, 0]
         states[:, 1] = 0.0 if s.dimension == 2 else rho * radius * radial[:, 1]
         states[:, 2] = s.standoff

@@ -235,6 +235,14 @@ def _set(tree: dict, path: str, value: Any) -> None:
     tree[leaf] = value
 
 
+def _copied(value: Any) -> Any:
+    """A deep copy of a scene value: lists, mappings and arrays (distributions, states) are
+    copied; the scalars that are most of a scene are immutable already (a deepcopy of each
+    cost a study's scene checks a third of their time)."""
+    return value if value is None or isinstance(value, bool | int | float | str) else (
+        copy.deepcopy(value))
+
+
 def with_paths(scene: Mapping, assignments: Mapping[str, Any]) -> dict:
     """A deep copy of a nested scene mapping with dotted paths (``shot.diameter_mm``) set."""
     out = copy.deepcopy(dict(scene))
@@ -501,7 +509,7 @@ def _validated(given_tree: Mapping) -> Scene:
     values = {path: _check_value(path, given.get(path, f.default), f) for path, f in SCHEMA.items()}
     source: dict = {}
     for path, value in values.items():
-        _set(source, path, copy.deepcopy(value))
+        _set(source, path, _copied(value))
     return _build(values, source)
 
 
