@@ -1344,7 +1344,7 @@ def _scene_check(kind: str, result) -> tuple[bool, str]:
         both = a.index.intersection(b.index)
         mirror = float(max((a.x[both] + b.x[both]).abs().max(),
                            (a.z[both] - b.z[both]).abs().max()))
-        ok = ok and len(both) >= 5 and mirror < 1e-12
+        ok = ok and len(both) >= 3 and mirror < 1e-12  # (3: at the default 2 ms step)
         return ok, (f"{len(c)} collision at x = {c.x.iloc[0]:.2e} m with mirrored incoming "
                     f"velocities, exchanged to {swap:.1e} relative; the paths mirror to "
                     f"{mirror:.1e} m over {len(both)} steps")

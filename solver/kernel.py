@@ -48,11 +48,17 @@ OUTLIER_SIGMAS = 3.0  # shots beyond this many rms from the mean velocity (on an
 REORDER_EVERY = 16
 REORDER_BOX_RADII = 16.0
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
+MAX_SUBSTEPS = 32  # of path_velocity, per shot and step
 
 Params = namedtuple("Params", [
     "step", "order", "radius", "mass", "half_width", "standoff", "inv_flow_length",
     "centreline_velocity", "gx", "gy", "gz", "restitution", "rest_speed", "max_time",
+    "path_error",
 ])
+# path_error [m/s]: the velocity change |a_end - a_start| (t - sync) along a shot's straight
+# path above which kdk's two-point (trapezoidal) drag integral is replaced by path_velocity's
+# substeps (solver.step.path_error); the plate's stagnation layer, crossed within a step, is
+# where it binds
 Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
                            "density_ratio"])
 # all_pairs_max: up to this many shots in flight every pair is tested, in one tight loop, with
@@ -177,6 +183,12 @@ def kicked(x, y, z, vx, vy, vz, h, p, flow, drag, diameter):
     gravity, added mass, by the exponential update of drag.relax_factor (stable however stiff
     the drag)."""
     wx, wy, wz, rate, reynolds = slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter)
+    return kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter)
+
+
+@njit(inline="always")
+def kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter):
+    """kicked's update, from the slip w and drag rate at the kick's point."""
     if drag is not None and p.order == 2:  # the rate at the midpoint: second order
         phi = relax_factor(rate, 0.5 * h)
         mx = wx - (wx * rate + p.gx) * phi
@@ -206,18 +218,30 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
         length = h
         if end_of_step and p.order == 2:
             length = 0.5 * (h - kin[i, SYNC]) + 0.5 * h
-        vx, vy, vz, reynolds = kicked(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
-                                      kin[i, VZ], length, p, flow, drag,
-                                      diameter_of(drag, sizes, i))
+        diameter = diameter_of(drag, sizes, i)
+        ux, uy, uz = kin[i, VX], kin[i, VY], kin[i, VZ]  # the velocity the kick starts from
+        wx, wy, wz, rate, reynolds = slip_and_rate(kin[i, X], kin[i, Y], kin[i, Z], ux, uy, uz,
+                                                   p, flow, drag, diameter)
+        if end_of_step and p.order == 2 and not tag[i, RESTING]:  # (in free flight: a resting
+            # shot's normal force comes after the kick, below)
+            m = substeps(wx * rate + p.gx - kin[i, AX], wy * rate + p.gy - kin[i, AY],
+                         wz * rate + p.gz - kin[i, AZ], h - kin[i, SYNC], p.path_error)
+            if m > 1:  # the step's own part along the path, then the next step's half kick
+                ux, uy, uz = path_velocity(kin, i, h, h, m, p, flow, drag, counters, sizes)
+                length = 0.5 * h
+                wx, wy, wz, rate, reynolds = slip_and_rate(kin[i, X], kin[i, Y], kin[i, Z], ux,
+                                                           uy, uz, p, flow, drag, diameter)
+        vx, vy, vz, reynolds = kicked_by(wx, wy, wz, rate, reynolds, ux, uy, uz, length, p,
+                                         drag, diameter)
         max_reynolds = max(max_reynolds, reynolds)
         if tag[i, RESTING]:
             if vz > 0.0:  # the air lifts it off the plate
                 tag[i, RESTING] = 0
             else:  # the plate's normal force
                 vz = 0.0
-        kin[i, AX] = (vx - kin[i, VX]) / length
-        kin[i, AY] = (vy - kin[i, VY]) / length
-        kin[i, AZ] = (vz - kin[i, VZ]) / length
+        kin[i, AX] = (vx - ux) / length
+        kin[i, AY] = (vy - uy) / length
+        kin[i, AZ] = (vz - uz) / length
         kin[i, VX] = vx
         kin[i, VY] = vy
         kin[i, VZ] = vz
@@ -227,14 +251,16 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
 
 
 @njit
-def to_instant(kin, k, t, h, p, flow, drag, counters, sizes):
+def to_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes):
     """Drift velocity -> instantaneous velocity of shot k at drift time t (it is there).
 
     The drift velocity is the velocity at the shot's last sync point plus a kick of
     w (h - sync), w = 1/2 (kdk) or 1 (euler). kdk integrates from the sync point to t by the
-    trapezoidal rule between the acceleration there and at the contact point: second order
-    even where the air changes across a layer thinner than one step (the plate's stagnation
-    layer). Euler: the acceleration at the sync point, first order.
+    trapezoidal rule between the acceleration there and at the contact point, or, where the
+    acceleration changes along the path by more than p.path_error (the plate's stagnation
+    layer, crossed within a step), by path_velocity's substeps; a shot resting on the plate,
+    held by the normal force that the kicks apply, keeps the trapezoid. Euler: the
+    acceleration at the sync point, first order.
     """
     w = 0.5 if p.order == 2 else 1.0
     sync = kin[k, SYNC]
@@ -248,12 +274,54 @@ def to_instant(kin, k, t, h, p, flow, drag, counters, sizes):
         wx, wy, wz, rate, reynolds = slip_and_rate(kin[k, X], kin[k, Y], kin[k, Z], px, py, pz,
                                                    p, flow, drag, diameter_of(drag, sizes, k))
         counters[M.MAX_REYNOLDS] = max(counters[M.MAX_REYNOLDS], reynolds)
+        m = substeps(wx * rate + p.gx - ax, wy * rate + p.gy - ay, wz * rate + p.gz - az, lived,
+                     p.path_error)
+        if m > 1 and not tag[k, RESTING]:
+            kin[k, VX], kin[k, VY], kin[k, VZ] = path_velocity(kin, k, t, h, m, p, flow, drag,
+                                                               counters, sizes)
+            return
         ax = 0.5 * (ax + wx * rate + p.gx)
         ay = 0.5 * (ay + wy * rate + p.gy)
         az = 0.5 * (az + wz * rate + p.gz)
     kin[k, VX] = vx + ax * lived
     kin[k, VY] = vy + ay * lived
     kin[k, VZ] = vz + az * lived
+
+
+@njit(inline="always")
+def substeps(dax, day, daz, lived, path_error):
+    """How many substeps path_velocity takes where the acceleration changes by (dax, day, daz)
+    between a path's ends, lived apart: one (kdk's trapezoid) while the change is below
+    path_error, else 1 + sqrt(change / path_error), up to MAX_SUBSTEPS (the midpoint rule's
+    error falls as 1/m^2; one substep per path_error of the change, 1/m, cost 1.3x the kernel
+    time for errors of the same size)."""
+    change = math.sqrt(dax * dax + day * day + daz * daz) * lived
+    if not change > path_error:
+        return 1
+    return min(MAX_SUBSTEPS, int(math.sqrt(change / path_error)) + 1)
+
+
+@njit
+def path_velocity(kin, k, t, h, m, p, flow, drag, counters, sizes):
+    """The instantaneous velocity of shot k (at its position at drift time t), integrated from
+    its sync point to t by m exponential kicks, each at its substep's midpoint on the straight
+    path (kdk: the drift velocity holds half of the step's kick from the sync point)."""
+    sync = kin[k, SYNC]
+    vx = kin[k, VX] - kin[k, AX] * 0.5 * (h - sync)  # the velocity at the sync point
+    vy = kin[k, VY] - kin[k, AY] * 0.5 * (h - sync)
+    vz = kin[k, VZ] - kin[k, AZ] * 0.5 * (h - sync)
+    piece = (t - sync) / m
+    diameter = diameter_of(drag, sizes, k)
+    max_reynolds = counters[M.MAX_REYNOLDS]
+    for q in range(m):
+        back = t - sync - (q + 0.5) * piece  # the substep's midpoint, this long before t
+        vx, vy, vz, reynolds = kicked(kin[k, X] - kin[k, VX] * back,
+                                      kin[k, Y] - kin[k, VY] * back,
+                                      kin[k, Z] - kin[k, VZ] * back, vx, vy, vz, piece, p,
+                                      flow, drag, diameter)
+        max_reynolds = max(max_reynolds, reynolds)
+    counters[M.MAX_REYNOLDS] = max_reynolds
+    return vx, vy, vz
 
 
 @njit
@@ -470,8 +538,8 @@ def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counte
     if dist == 0.0:  # coincident centres: no line of centres, nothing to exchange
         return
     nx, ny, nz = dx / dist, dy / dist, dz / dist
-    to_instant(kin, i, t, h, p, flow, drag, counters, sizes)
-    to_instant(kin, j, t, h, p, flow, drag, counters, sizes)
+    to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
+    to_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes)
     vxi, vyi, vzi = kin[i, VX], kin[i, VY], kin[i, VZ]
     vxj, vyj, vzj = kin[j, VX], kin[j, VY], kin[j, VZ]
     approach = (vxi - vxj) * nx + (vyi - vyj) * ny + (vzi - vzj) * nz
@@ -760,7 +828,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast,
                         grid, (cx, cy, cz), counters, trajectory_log, trajectory_shots, sizes, i)
             elif j < 0:
-                to_instant(kin, i, t, h, p, flow, drag, counters, sizes)
+                to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
                 plate_impact(kin, tag, i, t_step + t, p, counters, hist, ranges, impact_log, sizes)
                 from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
             elif contacts is not None:  # (a None test, so numba prunes it without contacts)

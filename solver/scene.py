@@ -561,7 +561,8 @@ def _build(v: dict[str, Any], source: dict) -> Scene:
     step = (v["solver.step_us"] * 1e-6 if v["solver.step_us"] is not None else
             default_step(v["solver.tolerance"], speed, d,
                          v["shot.density_kg_m3"], v["air.density_kg_m3"],
-                         v["air.viscosity_pa_s"], v["physics.added_mass"], drag))
+                         v["air.viscosity_pa_s"], v["physics.added_mass"], drag,
+                         v["solver.integrator"]))
     diameter = d
     if sizes is not None and len(sizes[0]) == 1:  # one size: the plain scene
         sizes, initial_classes = None, None

@@ -27,6 +27,7 @@ from solver.nozzle import Nozzle
 from solver.queue import new_queue
 from solver.result import DERIVED_HISTOGRAMS, HISTOGRAMS, Histogram, SimulationResult
 from solver.scene import Scene, load_scene
+from solver.step import path_error
 
 CHUNK_SHOTS = 65536  # shots sampled per chunk: bounds memory whatever the shots per run
 MAX_CELLS_PER_SHOT = 8
@@ -203,6 +204,7 @@ def _params(sc: Scene, nozzle: Nozzle, flow_length: float) -> K.Params:
         restitution=sc.restitution,
         rest_speed=sc.rest_speed,
         max_time=sc.max_time if sc.max_time is not None else emission_end + DEFAULT_TIME_MARGIN,
+        path_error=path_error(sc.tolerance, sc.exit_velocity),
     )
 
 

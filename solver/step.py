@@ -1,12 +1,22 @@
 """The default time step: chosen per scene so that the step's error stays within a tolerance.
 
 The step's error on the plate metrics (absorbed energy, first-impact velocity, impact
-spread) comes from the drag integration: contacts are exact at any step. Across Table 2's 32
-corners it scales with h / tau, tau the shot's drag relaxation time at a slip of the exit
-velocity, to a power of about 1.25 (1.3 at the fast small corners that bind), and hardly with
-the nozzle, the stand-off or the restitution. So the step is a fixed fraction of tau, scaled by
-the tolerance; ``peen-doe verify convergence`` measures the error it gives at the corners
-(``doe.verify.tolerance_check``), where these constants were calibrated, with a margin.
+spread) comes from the drag integration: contacts are exact at any step. Two parts of it:
+
+* The drag integral along a step's straight path. kdk's two points (the path's ends) cannot
+  follow the air where it changes within a step, in the plate's stagnation layer, which a shot
+  crosses in one step; there the kernel integrates in substeps (``path_error``: the velocity
+  change along the path above which it does, a share of the tolerance), so this part stays
+  below the tolerance at any step (kernel.path_velocity).
+* The straight drifts: positions, so the impact spread, which binds. Across Table 2's 32
+  corners its error scales with h / tau, tau the shot's drag relaxation time at a slip of the
+  exit velocity, to a power of about 1.5 at the fast small corners that bind, and hardly with
+  the nozzle, the stand-off or the restitution.
+
+So the step is a fixed fraction of tau, scaled by the tolerance and capped; ``peen-doe verify
+convergence`` measures the error it gives at the corners (``doe.verify.tolerance_check``),
+where these constants were calibrated, with a margin. ``euler`` (first order, for comparison)
+keeps the fraction calibrated before the substeps, 7e-4 tau, which its error is not held to.
 """
 
 from __future__ import annotations
@@ -14,9 +24,12 @@ from __future__ import annotations
 from solver.drag import drag_rate, inertia_factor
 
 DEFAULT_TOLERANCE = 3e-4  # relative; the worst Table 2 corner's error at the old fixed 200 us
-STEP_PER_DRAG_TIME = 7e-4  # h / tau at DEFAULT_TOLERANCE: 0.65 of it at the worst corner
-TOLERANCE_EXPONENT = 0.8  # h grows as tolerance ** (1 / 1.25), the error's order in h
-MAX_STEP = 2e-3  # s: the largest step the calibration covers (large slow shots reach it)
+STEP_PER_DRAG_TIME = 5e-3  # h / tau at DEFAULT_TOLERANCE: 0.52 of it at the worst corner
+EULER_STEP_PER_DRAG_TIME = 7e-4  # the rule before the path substeps (kdk's, then)
+TOLERANCE_EXPONENT = 0.67  # h grows as tolerance ** (1 / 1.5), the error's order in h
+MAX_STEP = 2e-3  # s: the largest step the calibration covers (most of Table 2 reaches it)
+PATH_ERROR_PER_TOLERANCE = 1.0  # path_error = this x tolerance x exit speed (0.3 and 1 gave
+# errors of the same size, 3: up to 1.6x larger; measured at Table 2's binding corners)
 
 
 def drag_time(slip: float, diameter: float, shot_density: float, air_density: float,
@@ -30,7 +43,7 @@ def drag_time(slip: float, diameter: float, shot_density: float, air_density: fl
 
 def default_step(tolerance: float, speed: float, diameter: float, shot_density: float,
                  air_density: float, air_viscosity: float, added_mass: bool,
-                 drag: bool) -> float:
+                 drag: bool, integrator: str = "kdk") -> float:
     """The step [s] for a relative step error of about ``tolerance`` on the plate metrics, for
     shots that start at ``speed`` (the exit velocity; injected shots: the fastest).
 
@@ -40,5 +53,12 @@ def default_step(tolerance: float, speed: float, diameter: float, shot_density: 
     if not drag:
         return MAX_STEP
     tau = drag_time(speed, diameter, shot_density, air_density, air_viscosity, added_mass)
-    fraction = STEP_PER_DRAG_TIME * (tolerance / DEFAULT_TOLERANCE) ** TOLERANCE_EXPONENT
+    fraction = (STEP_PER_DRAG_TIME if integrator == "kdk" else EULER_STEP_PER_DRAG_TIME) * (
+        tolerance / DEFAULT_TOLERANCE) ** TOLERANCE_EXPONENT
     return min(fraction * tau, MAX_STEP)
+
+
+def path_error(tolerance: float, speed: float) -> float:
+    """The velocity change [m/s] along a step's path above which the kernel integrates the drag
+    in substeps (kdk): the tolerance's share of a shot at ``speed``, the exit velocity."""
+    return PATH_ERROR_PER_TOLERANCE * tolerance * speed

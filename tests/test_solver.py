@@ -17,7 +17,12 @@ from solver.drag import drag_coefficient, relax_factor
 from solver.flow import jet_velocity
 from solver.nozzle import jet_parameters
 from solver.scene import load_scene
-from solver.step import MAX_STEP, TOLERANCE_EXPONENT
+from solver.step import (
+    EULER_STEP_PER_DRAG_TIME,
+    MAX_STEP,
+    STEP_PER_DRAG_TIME,
+    TOLERANCE_EXPONENT,
+)
 
 # the solver's kernels, compiled once for the session (tests/conftest.py)
 pytestmark = pytest.mark.usefixtures("compiled_kernels")
@@ -498,12 +503,18 @@ def test_shots_pressed_together_slower_than_the_rebound_threshold_stay_in_contac
 def test_the_step_follows_the_tolerance_unless_one_is_given():
     reference = load_scene({})
     assert load_scene({"solver": {"step_us": 200.0}}).step == pytest.approx(200e-6)
-    # the error grows about as h^1.25: a tolerance of 1e-3, not 3e-4, buys (10/3)^0.8 the step
-    looser = load_scene({"solver": {"tolerance": 1e-3}})
-    assert looser.step / reference.step == pytest.approx((10 / 3) ** TOLERANCE_EXPONENT)
-    # small fast shots relax to the air sooner (drag time 0.20 s against 0.83 s): finer steps
-    fast_small = load_scene({"shot": {"diameter_mm": 0.5}, "nozzle": {"exit_velocity_m_s": 47.78}})
-    assert fast_small.step < reference.step / 3
+    assert reference.step == MAX_STEP  # its drag time, 0.83 s, asks for more than the cap
+    # small fast shots relax to the air sooner (drag time 0.20 s): finer steps
+    fast_small = {"shot": {"diameter_mm": 0.5}, "nozzle": {"exit_velocity_m_s": 47.78}}
+    assert load_scene(fast_small).step < 0.6 * reference.step
+    # the error grows about as h^1.5: a tolerance of 1e-4, not 3e-4, costs (1/3)^0.67 of the step
+    looser = load_scene({**fast_small, "solver": {"tolerance": 1e-4}})
+    assert looser.step / load_scene(fast_small).step == pytest.approx(
+        (1 / 3) ** TOLERANCE_EXPONENT)
+    # euler, first order, keeps the rule from before kdk's path substeps
+    euler = load_scene({**fast_small, "solver": {"integrator": "euler"}})
+    assert euler.step / load_scene(fast_small).step == pytest.approx(
+        EULER_STEP_PER_DRAG_TIME / STEP_PER_DRAG_TIME)
     # without drag the step only sets the straight drifts' offset from the parabola: the cap
     assert load_scene({"physics": {"drag": False}}).step == MAX_STEP
 
