@@ -677,7 +677,11 @@ def _pending(runs: Iterable[Run], keys: list[str], stored: Mapping[str, dict],
 
 
 def _figures_key(scene: Mapping) -> str:
-    return run_key(scene, "solver.figures.write_scene_figures")
+    """The base figures' stamp: their scene and the solver's sources (figures drawn by another
+    version of the solver are drawn again, as its runs are recomputed)."""
+    import solver
+
+    return run_key(scene, f"solver.figures.write_scene_figures@{solver.SOURCE_HASH}")
 
 
 def _base_figures_scene(study: Study, directory: Path) -> dict | None:

@@ -275,10 +275,13 @@ def test_stored_runs_are_reused_only_by_the_same_solver(tmp_path, tiny_study, mo
     run_study(tiny_study, workers=1, out_dir=tmp_path, progress="off")
     records = sorted((tmp_path / "tiny" / "runs").glob("*.json"))
     assert records and all(solver.SOURCE_HASH in r.read_text() for r in records)
+    stamp = tmp_path / "tiny" / "base" / "scene.json"
+    drawn = stamp.read_text()
     monkeypatch.setattr(solver, "SOURCE_HASH", "another-solver")  # the sources changed
     run_study(tiny_study, workers=1, out_dir=tmp_path, progress="off")
     again = sorted((tmp_path / "tiny" / "runs").glob("*.json"))
     assert len(again) == 2 * len(records)  # recomputed under new keys, the old ones kept
+    assert stamp.read_text() != drawn  # and the base figures drawn again
 
 
 def test_kernels_compile_once_each_before_the_runs_and_the_meter(tmp_path, tiny_study,
