@@ -292,26 +292,36 @@ def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
     return [runs[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def _prepare_worker(kernels: list[Mapping], share: list[Mapping]) -> int:
-    """A pool worker's part of the compile step: compile its share of the kernels, wait until
-    every worker has compiled its own (numba has then written them all to its on-disk cache),
-    then load the others' from that cache, so that no run's time includes a compile or a load.
-    The barrier also makes the pool hand one such task to each worker. How many compiled."""
-    compiled = compile_kernels(share)
+def _prepare_worker(kernels: list[Mapping], worker: int, workers: int) -> int:
+    """A pool worker's part of the compile step, in three stages between barriers: its share of
+    the first kernel's large callees (solver.warmup: the shares run on all cores at once, and
+    the kernel's compile then loads them from numba's on-disk cache), then its own kernels
+    (every workers-th), then the others' kernels, which it loads from that cache, so that no
+    run's time includes a compile or a load. The barriers also make the pool hand one such task
+    to each worker. How many kernels it compiled."""
+    from solver.warmup import compile_share
+
+    if workers > 1:
+        compile_share(kernels[0], worker)
+        _wait_for_the_other_workers()
+    compiled = compile_kernels(kernels[worker::workers])
+    _wait_for_the_other_workers()
+    return compiled + compile_kernels(kernels)
+
+
+def _wait_for_the_other_workers() -> None:
     try:
         _BARRIER.wait(BARRIER_TIMEOUT_S)
     except threading.BrokenBarrierError:
         pass  # the study still runs; a run that lacks a kernel compiles or loads it itself
-    return compiled + compile_kernels(kernels)
 
 
 def _compile_on_pool(pool: ProcessPoolExecutor, workers: int,
                      kernels: list[Mapping]) -> KernelsReady:
-    """Each worker compiles every workers-th kernel (2 specialisations on 2 workers: both
-    cores at once), then loads the rest."""
+    """Each worker compiles its share of the first kernel's callees, then every workers-th
+    kernel (2 specialisations on 2 workers: both cores at once), then loads the rest."""
     start = time.perf_counter()
-    futures = [pool.submit(_prepare_worker, kernels, kernels[k::workers])
-               for k in range(workers)]
+    futures = [pool.submit(_prepare_worker, kernels, k, workers) for k in range(workers)]
     compiled = sum(future.result() for future in futures)
     return KernelsReady(len(kernels), compiled, time.perf_counter() - start)
 

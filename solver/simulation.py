@@ -52,28 +52,12 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     sc = load_scene(scene)
     nozzle = Nozzle(sc)
     on = kernel_switches(sc)
-    flow, flow_length = scene_flow_table(sc, nozzle) if on.flow else (None, 1.0)
-    flow = None if flow is None else flow.arrays()
-    drag = None
-    if on.drag:
-        drag = K.Drag(sc.shot_diameter, sc.air_density, sc.air_viscosity,
-                      inertia_factor(sc.density_ratio, sc.added_mass), sc.density_ratio)
-    contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT,
-                          ALL_PAIRS_MAX[sc.dimension]) if on.contacts else None
-    params = _params(sc, nozzle, flow_length)
-    counters = np.zeros(M.N_COUNTERS)
-    hist = np.zeros((len(HISTOGRAMS), sc.bins)) if on.histograms else None
-    ranges = M.histogram_ranges(sc.half_width, sc.velocity_max, sc.height_max)
-    impact_log = M.new_log() if on.impact_log else None
-    collision_log = M.new_log() if on.collision_log else None
-    trajectory_log = M.new_log() if on.trajectory_log else None
-
+    k = kernel_inputs(sc, nozzle, on)
+    params, flow, drag, contacts, counters, hist, ranges = k[:7]
+    impact_log, collision_log, trajectory_log, sizes, state, queue = k[7:]
     times, states = nozzle.sample(CHUNK_SHOTS)
-    state = K.new_state(min(sc.shots, 1024))
-    sizes = _sizes(sc, len(state.kin), on.histograms) if on.sizes else None
     tables = on.impact_log or on.trajectory_log
     shot_classes = [states[:, 6]] if on.sizes and tables else []  # each shot's, for the tables
-    queue = new_queue(1024)
     setup_done = time.perf_counter()
     while True:
         code, queue = K.run(state, times, states, nozzle.emitted < sc.shots, params, flow, drag,
@@ -123,6 +107,52 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
         "total": time.perf_counter() - clock_start,
     }
     return result
+
+
+class KernelInputs(NamedTuple):
+    """kernel.run's arguments that do not come from the nozzle, for one scene: what simulate()
+    passes, and what solver.warmup types the kernel's functions by."""
+
+    params: K.Params
+    flow: tuple | None
+    drag: K.Drag | None
+    contacts: K.Contacts | None
+    counters: np.ndarray
+    hist: np.ndarray | None
+    ranges: np.ndarray
+    impact_log: object
+    collision_log: object
+    trajectory_log: object
+    sizes: K.Sizes | None
+    state: K.State
+    queue: tuple
+
+
+def kernel_inputs(sc: Scene, nozzle: Nozzle, on: KernelSwitches) -> KernelInputs:
+    """The kernel's inputs for scene sc (fresh arrays, empty logs), those ``on`` asks for."""
+    flow, flow_length = scene_flow_table(sc, nozzle) if on.flow else (None, 1.0)
+    drag = None
+    if on.drag:
+        drag = K.Drag(sc.shot_diameter, sc.air_density, sc.air_viscosity,
+                      inertia_factor(sc.density_ratio, sc.added_mass), sc.density_ratio)
+    contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT,
+                          ALL_PAIRS_MAX[sc.dimension]) if on.contacts else None
+    state = K.new_state(min(sc.shots, 1024))
+    return KernelInputs(
+        params=_params(sc, nozzle, flow_length),
+        flow=None if flow is None else flow.arrays(),
+        drag=drag,
+        contacts=contacts,
+        counters=np.zeros(M.N_COUNTERS),
+        hist=np.zeros((len(HISTOGRAMS), sc.bins)) if on.histograms else None,
+        ranges=M.histogram_ranges(sc.half_width, sc.velocity_max, sc.height_max),
+        impact_log=M.new_log() if on.impact_log else None,
+        collision_log=M.new_log() if on.collision_log else None,
+        trajectory_log=M.new_log() if on.trajectory_log else None,
+        sizes=_sizes(sc, len(state.kin), on.histograms) if on.sizes else None,
+        state=state,
+        queue=new_queue(1024),
+    )
 
 
 def scene_flow_table(sc: Scene, nozzle: Nozzle) -> tuple[FlowTable, float]:

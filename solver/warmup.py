@@ -1,0 +1,85 @@
+"""Compiling one kernel specialisation on several processes at once.
+
+numba compiles a kernel as one tree, callees first, in one process: 17-20 s of CPU for the
+runs' kernel of Table 2, while the second core compiles the base figures' kernel. But a callee
+compiled in another process and saved to numba's on-disk cache is loaded, not compiled again,
+when the kernel's own compile reaches it (the dispatcher looks in the cache first). So the
+runner first has each worker compile one share of the kernel's large callees (``compile_share``),
+then one worker compiles the kernel itself on top of them while the other compiles the next
+kernel, which loads the callees whose types it shares (those without the event logs).
+
+Each callee is compiled for the argument types its caller passes, typed from stand-ins of the
+scene's own kernel inputs (``solver.simulation.kernel_inputs``). A stand-in of another type
+would only cost a compile of its own: the kernel's compile then compiles the callee it needs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import numba
+import numpy as np
+
+from solver import kernel as K
+from solver.nozzle import Nozzle
+from solver.scene import load_scene
+from solver.simulation import kernel_inputs, kernel_switches
+
+# The shares, balanced by the CPU each callee's compile took (Table 2's runs' kernel): kick
+# (with path_velocity) 1.9 s, schedule 2.7 s, release 2.0 s with waiting_in_order 0.6 s; and
+# to_instant 0.9 s, build_cells 0.6, reorder 0.8, plate_impact 0.6, _velocity_bounds 0.4, grow
+# 0.2. kick comes first in its share: release calls it. drift, run, shot_collision and
+# from_instant (which call kick too) compile with the kernel itself.
+SHARES = (("kick", "schedule", "release"),
+          ("to_instant", "build_cells", "reorder", "plate_impact", "_velocity_bounds", "grow"))
+
+
+def callee_arguments(scene: Mapping) -> dict[str, tuple]:
+    """Stand-in arguments, of the types drift and run pass, for each callee in SHARES."""
+    sc = load_scene(scene, warn=False)
+    k = kernel_inputs(sc, Nozzle(sc), kernel_switches(sc))
+    kin, tag = k.state.kin, k.state.tag
+    p, flow, drag, contacts, counters, sizes = (k.params, k.flow, k.drag, k.contacts,
+                                                k.counters, k.sizes)
+    i, x = np.int64(0), 0.0
+    cells = (np.empty(0, np.int64),) * 3 + (np.ones(3, np.int64),)  # as build_cells returns
+    fast, grid = np.empty(0, np.int64), (0.0,) * 10
+    times, ints, _ = k.queue
+    return {
+        "kick": (kin, tag, i, i, x, np.bool_(True), p, flow, drag, counters, sizes),
+        "schedule": (kin, tag, i, i, x, p, contacts, cells, k.queue, np.bool_(True), fast, i,
+                     grid, sizes),
+        "release": (kin, tag, i, x, x, p, flow, drag, contacts, cells, fast, i, grid,
+                    (x, x, x), counters, k.trajectory_log, sc.trajectories, sizes, i),
+        "to_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
+        "build_cells": (kin, i, x, x, x, i),
+        "reorder": (kin, tag, i, x, sizes),
+        "plate_impact": (kin, tag, i, x, p, counters, k.hist, k.ranges, k.impact_log, sizes),
+        "_velocity_bounds": (kin, i),
+        "grow": (times, ints),
+    }
+
+
+def compile_share(scene: Mapping, share: int,
+                  shares: tuple[tuple[str, ...], ...] = SHARES) -> int:
+    """Compile, or load from numba's cache, this process's share of the scene's kernel callees
+    (share modulo the shares). How many had to compile; nothing is raised (the kernel's own
+    compile makes up whatever this did not do)."""
+    try:
+        arguments = callee_arguments(scene)
+    except Exception:
+        return 0
+    compiled = 0
+    for name in shares[share % len(shares)]:
+        compiled += _compile(getattr(K, name), arguments[name])
+    return compiled
+
+
+def _compile(dispatcher: Callable, arguments: tuple) -> int:
+    signature = tuple(numba.typeof(a) for a in arguments)
+    misses = sum(dispatcher.stats.cache_misses.values())
+    try:
+        dispatcher.compile(signature)
+    except Exception:
+        return 0
+    return int(sum(dispatcher.stats.cache_misses.values()) > misses)
