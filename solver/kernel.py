@@ -838,6 +838,10 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             for k in (i, j):
                 if k < 0:
                     continue
+                if trajectory_log is not None and j != RELEASE:  # a path's corner: where it
+                    if tag[k, SHOT] < trajectory_shots:  # met the plate or another shot
+                        M.log_row(trajectory_log, (float(tag[k, SHOT]), t_step + t, kin[k, X],
+                                                   kin[k, Y], kin[k, Z]))
                 if contacts is not None and not all_pairs:  # its new velocity may widen its bound
                     kin[k, BX] = max(kin[k, BX], SPEED_MARGIN * abs(kin[k, VX] - cx))
                     kin[k, BY] = max(kin[k, BY], SPEED_MARGIN * abs(kin[k, VY] - cy))

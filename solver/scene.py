@@ -122,8 +122,10 @@ SCHEMA: dict[str, Field] = {
                                doc="simulated time limit; default: emission time + 10 s"),
     "solver.flow_terms": Field(None, int, 1, 200000, optional=True,
                                doc="series terms of the flow table; default from solver.flow"),
-    "outputs.trajectories": Field(0, int, 0, 100000, doc="record the paths of the first N shots"),
-    "outputs.trajectory_stride": Field(1, int, 1, 100000, doc="keep every N-th step of a path"),
+    "outputs.trajectories": Field(0, int, 0, 100000, doc="record the paths of the first N shots "
+                                  "(their release, steps, contacts and exit)"),
+    "outputs.trajectory_stride": Field(1, int, 1, 100000, doc="keep every N-th step of a path "
+                                       "(and every contact)"),
     # off unless asked for: the tables grow with the shots (29 MB more at 1e5 shots in 3D,
     # so about 300 MB at 1e6), and their pandas frames cost a sixth of a reference run
     "outputs.events": Field(False, bool, doc="per-impact and per-collision tables"),

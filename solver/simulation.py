@@ -90,7 +90,7 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
                        and hist is not None else {})},
         impacts=_table(impact_log, M.IMPACT_COLUMNS, sc.dimension, drop=("z",)),
         collisions=_table(collision_log, M.COLLISION_COLUMNS, sc.dimension),
-        trajectories=_table(trajectory_log, M.TRAJECTORY_COLUMNS, sc.dimension),
+        trajectories=_paths(_table(trajectory_log, M.TRAJECTORY_COLUMNS, sc.dimension)),
         size_classes=(None if sizes is None else
                       M.summarise_sizes(sizes.counters, sc.diameters, sc.size_fractions)),
         warnings=_warnings(sc, counters, code),
@@ -354,6 +354,14 @@ def _table(log, columns: tuple[str, ...], dimension: int, drop: tuple[str, ...] 
             if c not in drop and not (dimension == 2 and c.startswith(("y", "vy")))]
     return pd.DataFrame({c: rows[:, columns.index(c)].astype(INTEGER_COLUMNS.get(c, np.float64))
                          for c in keep}, copy=False)  # fresh columns: a quarter faster
+
+
+def _paths(table: pd.DataFrame | None) -> pd.DataFrame | None:
+    """The trajectory table with one row per shot and time: a shot in two contacts at one
+    instant (touching two others, or another and the plate) was logged at each."""
+    if table is None or not table.duplicated(["shot", "t"]).any():
+        return table
+    return table.drop_duplicates(["shot", "t"]).reset_index(drop=True)
 
 
 def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
