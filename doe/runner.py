@@ -27,7 +27,7 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -219,7 +219,8 @@ def compile_kernels(scenes: Iterable[Mapping]) -> int:
 
 
 def _serial(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
-            side_task: SideTask | None = None, kernels: list[Mapping] = ()) -> Iterator:
+            side_task: SideTask | None = None, kernels: list[Mapping] = (),
+            side_kernel: bool = False) -> Iterator:
     if kernels:
         start = time.perf_counter()
         compiled = compile_kernels(kernels)
@@ -292,21 +293,33 @@ def _batches(runs: list[Run], workers: int) -> list[list[Run]]:
     return [runs[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def _prepare_worker(kernels: list[Mapping], worker: int, workers: int) -> int:
+def _prepare_worker(kernels: list[Mapping], worker: int, workers: int,
+                    load_others: bool = True) -> int:
     """A pool worker's part of the compile step, in three stages between barriers: its share of
     the first kernel's large callees (solver.warmup: the shares run on all cores at once, and
     the kernel's compile then loads them from numba's on-disk cache), then its own kernels
     (every workers-th), then the others' kernels, which it loads from that cache, so that no
-    run's time includes a compile or a load. The barriers also make the pool hand one such task
-    to each worker. How many kernels it compiled."""
+    run's time includes a compile or a load (``load_others``: the last stage; without it the
+    worker's next task loads what it needs). The barriers also make the pool hand one such
+    task to each worker. How many kernels it compiled."""
     from solver.warmup import compile_share
 
     if workers > 1:
         compile_share(kernels[0], worker)
         _wait_for_the_other_workers()
     compiled = compile_kernels(kernels[worker::workers])
+    if not load_others:
+        return compiled
     _wait_for_the_other_workers()
     return compiled + compile_kernels(kernels)
+
+
+def _side_task_then_load(side_task: SideTask, kernels: list[Mapping]) -> str | None:
+    """The side task (it compiles its own kernel as it goes), then the runs' kernels loaded
+    from numba's cache, before this worker's first run."""
+    note = side_task()
+    compile_kernels(kernels)
+    return note
 
 
 def _wait_for_the_other_workers() -> None:
@@ -316,18 +329,33 @@ def _wait_for_the_other_workers() -> None:
         pass  # the study still runs; a run that lacks a kernel compiles or loads it itself
 
 
-def _compile_on_pool(pool: ProcessPoolExecutor, workers: int,
-                     kernels: list[Mapping]) -> KernelsReady:
+def _compile_on_pool(pool: ProcessPoolExecutor, workers: int, kernels: list[Mapping],
+                     side_task: SideTask | None = None) -> tuple[KernelsReady, Future | None]:
     """Each worker compiles its share of the first kernel's callees, then every workers-th
-    kernel (2 specialisations on 2 workers: both cores at once), then loads the rest."""
+    kernel (2 specialisations on 2 workers: both cores at once), then loads the rest.
+
+    Given the side task whose kernel is the last of ``kernels`` alone, on 2 workers with one
+    kernel for the runs: the first worker compiles the runs' kernel while the second draws the
+    side task (compiling its kernel, which loads the callees they share), so the runs start on
+    the first as soon as their kernel is there, not once both are (the runs' kernel is a third
+    of the other's compile on top of the shared callees). Returns the side task's future then.
+    """
     start = time.perf_counter()
-    futures = [pool.submit(_prepare_worker, kernels, k, workers) for k in range(workers)]
+    side = None
+    if side_task is not None and workers == 2 and len(kernels) == 2:
+        futures = [pool.submit(_prepare_worker, kernels[:1], k, workers, False)
+                   for k in range(workers)]
+        side = pool.submit(_side_task_then_load, side_task, kernels[:1])  # the free worker's
+        kernels = kernels[:1]
+    else:
+        futures = [pool.submit(_prepare_worker, kernels, k, workers) for k in range(workers)]
     compiled = sum(future.result() for future in futures)
-    return KernelsReady(len(kernels), compiled, time.perf_counter() - start)
+    return KernelsReady(len(kernels), compiled, time.perf_counter() - start), side
 
 
 def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
-                  side_task: SideTask | None = None, kernels: list[Mapping] = ()) -> Iterator:
+                  side_task: SideTask | None = None, kernels: list[Mapping] = (),
+                  side_kernel: bool = False) -> Iterator:
     # One BLAS thread per worker (the flow table's products): OpenBLAS's idle threads spin,
     # and each worker's took the other's core, so Table 2 ran slower on 2 workers than on 1.
     # Set here, forked workers inherit it; set in each one instead, it cost each 70 ms. (Dask's
@@ -340,9 +368,12 @@ def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str
                                              context.Barrier(workers)))
         finished = False
         try:
+            side = None
             if kernels:
-                yield None, _compile_on_pool(pool, workers, kernels)
-            futures = {} if side_task is None else {pool.submit(side_task): None}  # first
+                ready, side = _compile_on_pool(pool, workers, list(kernels),
+                                               side_task if side_kernel else None)
+                yield None, ready
+            futures = {} if side_task is None else {side or pool.submit(side_task): None}  # first
             futures.update({pool.submit(_execute_batch, model, [run.scene for run in batch]):
                             batch for batch in _batches(runs, workers)})
             for future in as_completed(futures):
@@ -380,7 +411,8 @@ def _compile_on_dask(client: Any, kernels: list[Mapping]) -> KernelsReady:
 
 
 def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
-          side_task: SideTask | None = None, kernels: list[Mapping] = ()) -> Iterator:
+          side_task: SideTask | None = None, kernels: list[Mapping] = (),
+          side_kernel: bool = False) -> Iterator:
     try:
         from distributed import Client, LocalCluster
         from distributed import as_completed as dask_completed
@@ -625,7 +657,8 @@ def run_study_parts(
     runs = [run for part in parts for run in part.pending.values()]
     kernels = [] if custom else kernel_scenes(
         [run.scene for run in runs] + ([base] if base is not None else []))
-    items = execute(runs, model, workers, scheduler, figures, kernels)
+    items = execute(runs, model, workers, scheduler, figures, kernels,
+                    side_kernel=_last_is_base_alone(kernels, base))
     total = sum(len(part.keys) for part in parts)
     meter = None
     try:
@@ -655,6 +688,15 @@ def run_study_parts(
     return datasets
 
 
+def _last_is_base_alone(kernels: list[Mapping], base: Mapping | None) -> bool:
+    """Whether the last kernel scene is the base figures' and no run shares its kernel."""
+    from solver.simulation import kernel_variant
+
+    if base is None or not kernels or kernels[-1] is not base:
+        return False
+    return kernel_variant(base) not in {kernel_variant(k) for k in kernels[:-1]}
+
+
 def _note(progress: str | None, text: str) -> None:
     if _mode(progress) != "off":
         print(text, file=sys.stderr, flush=True)
@@ -668,11 +710,12 @@ def _compile_step(items: Iterator, progress: str | None) -> None:
              else "compiling solver kernels (first run only)")
     with Step(label, progress) as step:
         _, ready = next(items)
+        kernels = f"{ready.kernels} kernel{'s' if ready.kernels != 1 else ''}"
         if ready.compiled:
-            step.outcome = (f" ({ready.kernels} kernels, {ready.compiled} compiled; later runs "
-                            f"load them from numba's cache)")
+            step.outcome = (f" ({kernels}, {ready.compiled} compiled; later runs load them from "
+                            f"numba's cache)")
         else:
-            step.outcome = f" ({ready.kernels} from numba's cache)"
+            step.outcome = f" ({kernels} from numba's cache)"
 
 
 def _pending(runs: Iterable[Run], keys: list[str], stored: Mapping[str, dict],
