@@ -6,7 +6,8 @@ compiled in another process and saved to numba's on-disk cache is loaded, not co
 when the kernel's own compile reaches it (the dispatcher looks in the cache first). So the
 runner first has each worker compile one share of the kernel's large callees (``compile_share``),
 then one worker compiles the kernel itself on top of them while the other compiles the next
-kernel, which loads the callees whose types it shares (those without the event logs).
+kernel (on 2 workers: the base figures', as it draws them), which loads the callees whose types
+it shares (those without the event logs).
 
 Each callee is compiled for the argument types its caller passes, typed from stand-ins of the
 scene's own kernel inputs (``solver.simulation.kernel_inputs``). A stand-in of another type
@@ -28,8 +29,9 @@ from solver.simulation import kernel_inputs, kernel_switches
 # The shares, balanced by the CPU each callee's compile took (Table 2's runs' kernel): kick
 # (with path_velocity) 1.9 s, schedule 2.7 s, release 2.0 s with waiting_in_order 0.6 s; and
 # to_instant 0.9 s, build_cells 0.6, reorder 0.8, plate_impact 0.6, _velocity_bounds 0.4, grow
-# 0.2. kick comes first in its share: release calls it. drift, run, shot_collision and
-# from_instant (which call kick too) compile with the kernel itself.
+# 0.2 (measured with the numba:compile event listener). kick comes first in its share: release
+# calls it. drift, run, shot_collision and from_instant (which call kick too) compile with the
+# kernel itself; a share run at the same time as another compiles what they both call twice.
 SHARES = (("kick", "schedule", "release"),
           ("to_instant", "build_cells", "reorder", "plate_impact", "_velocity_bounds", "grow"))
 

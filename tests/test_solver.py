@@ -563,3 +563,16 @@ def test_stable_argsort_is_numpys_stable_argsort():
     for n in (0, 1, 2, 3, 7, 8, 9, 64, 65, 1000):
         key = rng.integers(0, max(1, n // 3), n).astype(np.int64)  # many ties
         assert np.array_equal(stable_argsort(key), np.argsort(key, kind="mergesort")), n
+
+
+def test_the_warm_up_types_each_callee_as_the_kernel_calls_it():
+    # compiling the default kernel (tests/conftest.py) saved each callee to numba's cache under
+    # the types drift and run pass it: solver.warmup's stand-ins find every one of them there
+    # (a stand-in of another type would compile a callee of its own, which the kernel never uses)
+    from solver import warmup
+
+    scene = {"nozzle": {"rate_shots_s": 1951.5}}  # the main job's kernel
+    simulate({**scene, "shots": 5})
+    names = [name for share in warmup.SHARES for name in share]
+    assert set(names) <= set(warmup.callee_arguments(scene)) and len(set(names)) == len(names)
+    assert [warmup.compile_share(scene, k) for k in range(len(warmup.SHARES))] == [0, 0]
