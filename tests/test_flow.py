@@ -507,7 +507,7 @@ def test_scenes_share_the_jet_table_within_its_extent():
     (a, unit_a), (b, unit_b) = table_of({}), table_of({"nozzle": {"standoff_mm": 60.0}})
     assert a is b and unit_a == pytest.approx(4.75e-3 * math.sqrt(K_REF))
     assert unit_b == pytest.approx(4.75e-3 * math.sqrt(flow.jet_width(60 / 4.75)))
-    for own in ({"air": {"wall_jet": "decaying"}}, {"plate": {"half_width_mm": 2000.0}},
+    for own in ({"air": {"wall_jet": "decaying"}}, {"plate": {"half_width_mm": 300.0}},
                 {"solver": {"flow_terms": 400}}):
         table, unit = table_of(own)
         assert table is not a and unit == pytest.approx(4.75e-3)  # in nozzle radii
