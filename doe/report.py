@@ -98,8 +98,7 @@ def write_report(study_dir: str | Path, ds: xr.Dataset | None = None,
         ("Response distributions", lambda: _distributions(result, page)),
         ("Provenance", lambda: _provenance(ds)),
     ]
-    built = [(title, _try(build)) for title, build in sections]
-    built = [(title, body) for title, body in built if body]
+    built = [(title, body) for title, body in _build(sections, BESIDE) if body]
     body = "".join(f'<section id="{_slug(title)}"><h2>{title}</h2>{text}</section>'
                    for title, text in built)
     out = study_dir / REPORT_NAME
@@ -218,6 +217,47 @@ pre {{ background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; 
 <h1>{kind} {html.escape(name)}</h1><nav>{toc}</nav>{body}
 </body></html>
 """
+
+
+# Sections drawn in a forked process while this one draws the others: the report is the main
+# job's last serial step, with one core idle, and these take about half of its drawing
+BESIDE = ("Main effects",)
+
+
+def _build(sections: list[tuple[str, Callable[[], str]]],
+           beside: tuple[str, ...] = ()) -> list[tuple[str, str]]:
+    """Each section's (title, HTML), in order; those titled in ``beside`` drawn in a forked
+    child at the same time, on Linux with no other thread running (a fork copies none of
+    them, nor the locks they hold; macOS: fork is unsafe with its system libraries).
+    Elsewhere, or if the child fails, all of them here."""
+    import multiprocessing
+    import sys
+    import threading
+
+    away = [(t, b) for t, b in sections if t in beside]
+    if not away or sys.platform != "linux" or threading.active_count() != 1:
+        return [(title, _try(build)) for title, build in sections]
+    context = multiprocessing.get_context("fork")
+    receive, send = context.Pipe(duplex=False)
+    child = context.Process(target=_build_into, args=(away, send), daemon=True)
+    child.start()
+    send.close()
+    here = {title: _try(build) for title, build in sections if title not in beside}
+    try:
+        there = dict(receive.recv())
+    except EOFError:  # the child died: draw its sections here
+        there = {title: _try(build) for title, build in away}
+    child.join()
+    return [(title, here[title] if title in here else there[title]) for title, _ in sections]
+
+
+def _build_into(sections: list[tuple[str, Callable[[], str]]], send) -> None:
+    """The forked child's part: its sections' HTML through the pipe, then exit (a section
+    that raises sends nothing, and the parent draws them all itself)."""
+    try:
+        send.send([(title, _try(build)) for title, build in sections])
+    finally:
+        send.close()
 
 
 def _try(build: Callable[[], str]) -> str:
