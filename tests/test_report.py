@@ -192,3 +192,23 @@ def test_the_sobol_part_settles_what_the_orthogonal_array_aliases(st, conf, nois
     assert report._sobol_verdict(on_surrogate, "m", "D", verdict) == (
         verdict if verdict != "not separable from interactions" or not small
         else "too small to matter")
+
+
+def test_sections_drawn_beside_come_back_in_order_and_a_failure_is_drawn_here():
+    import os
+    import sys
+    import threading
+
+    sections = [("a", lambda: "A"), ("Main effects", lambda: f"pid {os.getpid()}"),
+                ("c", lambda: "C")]
+    built = report._build(sections, ("Main effects",))
+    assert [title for title, _ in built] == ["a", "Main effects", "c"]
+    assert built[0][1] == "A" and built[2][1] == "C"
+    forked = sys.platform == "linux" and threading.active_count() == 1
+    assert (built[1][1] != f"pid {os.getpid()}") == forked  # a forked child drew it
+
+    def broken():
+        raise ValueError("no figure")
+
+    with pytest.raises(ValueError, match="no figure"):  # as without the child: raised here
+        report._build([("a", lambda: "A"), ("Main effects", broken)], ("Main effects",))
