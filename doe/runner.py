@@ -175,7 +175,9 @@ class RunStore:
 # scenes (one per solver kernel specialisation the runs and the side task need), an executor
 # first compiles those kernels, or loads them from numba's on-disk cache, where the runs will
 # execute, and yields (None, KernelsReady) before anything else: no run's time includes a JIT
-# compile, and the progress bar starts after it.
+# compile, and the progress bar starts after it. ``side_kernel``: the last kernel scene is the
+# side task's alone, which the process pool on 2 workers lets the side task compile beside the
+# runs (see _compile_on_pool); the other executors compile it with the rest.
 SideTask = Callable[[], str | None]
 
 
@@ -337,8 +339,9 @@ def _compile_on_pool(pool: ProcessPoolExecutor, workers: int, kernels: list[Mapp
     Given the side task whose kernel is the last of ``kernels`` alone, on 2 workers with one
     kernel for the runs: the first worker compiles the runs' kernel while the second draws the
     side task (compiling its kernel, which loads the callees they share), so the runs start on
-    the first as soon as their kernel is there, not once both are (the runs' kernel is a third
-    of the other's compile on top of the shared callees). Returns the side task's future then.
+    the first as soon as their kernel is there, not once both are (on top of the shared
+    callees the runs' kernel compiles in about half the other's time). Returns the side task's
+    future then.
     """
     start = time.perf_counter()
     side = None
