@@ -292,9 +292,9 @@ def to_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes):
 def substeps(dax, day, daz, lived, path_error):
     """How many substeps path_velocity takes where the acceleration changes by (dax, day, daz)
     between a path's ends, lived apart: one (kdk's trapezoid) while the change is below
-    path_error, else 1 + sqrt(change / path_error), up to MAX_SUBSTEPS (the midpoint rule's
-    error falls as 1/m^2; one substep per path_error of the change, 1/m, cost 1.3x the kernel
-    time for errors of the same size)."""
+    path_error, else 1 + sqrt(change / path_error), up to MAX_SUBSTEPS: the midpoint rule's
+    error on a smooth change falls as 1/m^2, so the substeps it needs grow as the square root
+    of the change (one per path_error of it gave errors of the same size, with more lookups)."""
     change = math.sqrt(dax * dax + day * day + daz * daz) * lived
     if not change > path_error:
         return 1
