@@ -297,8 +297,14 @@ def _almen(args: argparse.Namespace) -> int:
     print(almen.summary_text(fits, strips.exposure))
     written = almen.write_almen(fits, args.out / args.strips.stem, args.strips.name,
                                 strips.exposure)
-    print(f"wrote {written['figure'].parent}/: " + ", ".join(p.name for p in written.values()))
+    _print_written(written)
     return 0
+
+
+def _print_written(written: dict[str, Path]) -> None:
+    """One line: the folder the files went to, and their names."""
+    folder = next(iter(written.values())).parent
+    print(f"wrote {folder}/: " + ", ".join(p.name for p in written.values()))
 
 
 def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
@@ -327,7 +333,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         for note in fit.notes:
             print(f"note: {note}")
     written = calibrate.write_calibration(calibration, fits, args.out / calibration.name)
-    print(f"wrote {written['json'].parent}/: " + ", ".join(p.name for p in written.values()))
+    _print_written(written)
     return 0
 
 

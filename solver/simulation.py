@@ -53,8 +53,10 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     nozzle = Nozzle(sc)
     on = kernel_switches(sc)
     k = kernel_inputs(sc, nozzle, on)
-    params, flow, drag, contacts, counters, hist, ranges = k[:7]
-    impact_log, collision_log, trajectory_log, sizes, state, queue = k[7:]
+    params, flow, drag, contacts, counters, hist, ranges = (
+        k.params, k.flow, k.drag, k.contacts, k.counters, k.hist, k.ranges)
+    impact_log, collision_log, trajectory_log = k.impact_log, k.collision_log, k.trajectory_log
+    sizes, state, queue = k.sizes, k.state, k.queue
     times, states = nozzle.sample(CHUNK_SHOTS)
     tables = on.impact_log or on.trajectory_log
     shot_classes = [states[:, 6]] if on.sizes and tables else []  # each shot's, for the tables
