@@ -26,14 +26,18 @@ from solver.nozzle import Nozzle
 from solver.scene import load_scene
 from solver.simulation import kernel_inputs, kernel_switches
 
-# The shares, balanced by the CPU each callee's compile took (Table 2's runs' kernel): kick
-# (with path_velocity) 1.9 s, schedule 2.7 s, release 2.0 s with waiting_in_order 0.6 s; and
-# to_instant 0.9 s, build_cells 0.6, reorder 0.8, plate_impact 0.6, _velocity_bounds 0.4, grow
-# 0.2 (measured with the numba:compile event listener). kick comes first in its share: release
-# calls it. drift, run, shot_collision and from_instant (which call kick too) compile with the
-# kernel itself; a share run at the same time as another compiles what they both call twice.
-SHARES = (("kick", "schedule", "release"),
-          ("to_instant", "build_cells", "reorder", "plate_impact", "_velocity_bounds", "grow"))
+# The shares, balanced by the CPU each callee's compile took (Table 2's runs' kernel, numba's
+# compile event listener): kick 2.3 s (with path_velocity), release 2.8 s (with
+# waiting_in_order and wait_again), from_instant 0.8 s, shot_collision 1.1 s; and schedule
+# 3.2 s, to_instant 1.2 s, build_cells 0.9 s, reorder 0.9 s, plate_impact 0.8 s,
+# _velocity_bounds 0.3 s, grow 0.2 s. Only drift and run are left for the kernel's own compile
+# (about 5 s). Order matters across the shares: a callee another share compiles is loaded if it
+# is in the cache by then, and compiled twice if not. So kick comes first (it compiles
+# path_velocity, which to_instant calls, in its first second; schedule leads the other share),
+# and shot_collision last (it calls to_instant, done by then in the other share).
+SHARES = (("kick", "release", "from_instant", "shot_collision"),
+          ("schedule", "to_instant", "build_cells", "reorder", "plate_impact",
+           "_velocity_bounds", "grow"))
 
 
 def callee_arguments(scene: Mapping) -> dict[str, tuple]:
@@ -54,6 +58,9 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
         "release": (kin, tag, i, x, x, p, flow, drag, contacts, cells, fast, i, grid,
                     (x, x, x), counters, k.trajectory_log, sc.trajectories, sizes, i),
         "to_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
+        "from_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
+        "shot_collision": (kin, tag, i, i, x, x, x, p, flow, drag, contacts, counters, k.hist,
+                           k.ranges, k.collision_log, sizes),
         "build_cells": (kin, i, x, x, x, i),
         "reorder": (kin, tag, i, x, sizes),
         "plate_impact": (kin, tag, i, x, p, counters, k.hist, k.ranges, k.impact_log, sizes),
