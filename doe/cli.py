@@ -9,9 +9,11 @@ The project's warnings (likely unit slips) are one line each, ``warning: ...``, 
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import dataclasses
 import importlib
+import os
 import sys
 import time
 import warnings
@@ -424,5 +426,16 @@ def main(argv: list[str] | None = None) -> int:
             return 2
 
 
+def entry() -> None:
+    """The console script: main(), then exit without the interpreter's teardown, which spends
+    1.3-1.9 s freeing the main job's objects one by one (the OS frees them at once). The exit
+    handlers still run, and the output is flushed."""
+    code = main() or 0
+    atexit._run_exitfuncs()  # (CPython's: what a normal exit runs before the teardown)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -192,15 +192,18 @@ class KernelsReady:
     seconds: float
 
 
-def kernel_scenes(scenes: Iterable[Mapping]) -> list[Mapping]:
-    """One scene for each distinct kernel specialisation among ``scenes`` (the first seen)."""
+def kernel_scenes(scenes: Iterable[Mapping], variants: Iterable | None = None) -> list[Mapping]:
+    """One scene for each distinct kernel specialisation among ``scenes`` (the first seen).
+    ``variants``: each scene's ``kernel_variant`` where already known (None: find it here)."""
     from solver.scene import SceneError
     from solver.simulation import kernel_variant
 
+    scenes = list(scenes)
+    variants = [None] * len(scenes) if variants is None else list(variants)
     out: dict[tuple, Mapping] = {}
-    for scene in scenes:
+    for scene, variant in zip(scenes, variants, strict=True):
         try:
-            out.setdefault(kernel_variant(scene), scene)
+            out.setdefault(kernel_variant(scene) if variant is None else variant, scene)
         except SceneError:  # its run fails on its own, with the message in its record
             pass
     return list(out.values())
@@ -659,7 +662,8 @@ def run_study_parts(
     owner = {id(run): part for part in parts for run in part.pending.values()}
     runs = [run for part in parts for run in part.pending.values()]
     kernels = [] if custom else kernel_scenes(
-        [run.scene for run in runs] + ([base] if base is not None else []))
+        [run.scene for run in runs] + ([base] if base is not None else []),
+        [run.kernel for run in runs] + ([None] if base is not None else []))
     items = execute(runs, model, workers, scheduler, figures, kernels,
                     side_kernel=_last_is_base_alone(kernels, base))
     total = sum(len(part.keys) for part in parts)

@@ -33,6 +33,7 @@ from solver.scene import (
     unknown_key_hint,
     with_paths,
 )
+from solver.simulation import kernel_switches
 
 
 class StudyError(InputError):
@@ -81,6 +82,8 @@ class Run:
     values: dict[str, float]  # factor name -> value
     scene: dict  # the full normalised scene mapping (file units), seed included
     sweep: str | None = None  # one-at-a-time designs: the factor this point sweeps
+    kernel: tuple | None = None  # its scene's solver kernel (solver.simulation.kernel_variant),
+    # found as the study checked the scene: the runner groups runs by it without a second check
 
 
 @dataclass(frozen=True)
@@ -425,10 +428,11 @@ def _runs(
                       for f, v in zip(factors, row, strict=True)}
         scene = with_paths(base, {f.path: assignment[f.name] for f in factors})
         try:
-            scene = load_scene(scene, warn=False).source
+            checked = load_scene(scene, warn=False)
         except SceneError as error:
             shown = ", ".join(f"{k}={v:g}" for k, v in assignment.items())
             raise StudyError(f"study.design: point {point} ({shown}): {error}") from None
+        scene, kernel = checked.source, kernel_switches(checked)
         for replicate in range(replicates):
             run_scene_seed = run_seed(seed, point, replicate)
             runs.append(Run(
@@ -441,5 +445,6 @@ def _runs(
                 # half of loading the main job's 3984 runs
                 scene={**scene, "seed": run_scene_seed},
                 sweep=None if sweep is None else sweep[point],
+                kernel=kernel,
             ))
     return runs

@@ -10,9 +10,24 @@ numba's on-disk cache beside the sources.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
+from types import FunctionType
 
 import numba
+from numba.core.dispatcher import Dispatcher
 
 # @njit, or @njit(inline="always") where a call would cost at run time (see kernel.py)
 njit = partial(numba.njit, cache=True, error_model="numpy")
+
+
+def in_python(function: Dispatcher) -> Callable:
+    """A numba function's own Python code, calling its numba callees' Python code in turn: for
+    a scalar evaluated outside the kernel (the step rule's drag time), so that a process which
+    runs no kernel (the study's parent) never compiles or loads one: 0.7 s of the main job's
+    serial start when numba's cache is empty, 0.35 s when it is not."""
+    code = function.py_func
+    names = {name: in_python(value) for name, value in code.__globals__.items()
+             if name in code.__code__.co_names and isinstance(value, Dispatcher)}
+    return FunctionType(code.__code__, {**code.__globals__, **names}, code.__name__,
+                        code.__defaults__, code.__closure__)

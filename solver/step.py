@@ -22,6 +22,7 @@ keeps the fraction calibrated before the substeps, 7e-4 tau, which its error is 
 from __future__ import annotations
 
 from solver.drag import drag_rate, inertia_factor
+from solver.jit import in_python
 
 DEFAULT_TOLERANCE = 3e-4  # relative; the worst Table 2 corner's error at the old fixed 200 us
 STEP_PER_DRAG_TIME = 5e-3  # h / tau at DEFAULT_TOLERANCE: 0.52 of it at the worst corner
@@ -31,13 +32,15 @@ MAX_STEP = 2e-3  # s: the largest step the calibration covers (most of Table 2 r
 PATH_ERROR_PER_TOLERANCE = 1.0  # path_error = this x tolerance x exit speed (0.3 and 1 gave
 # errors of the same size, 3: up to 1.6x larger; measured at Table 2's binding corners)
 
+_drag_rate = in_python(drag_rate)  # the kernel's drag law, run by Python here (solver/jit.py)
+
 
 def drag_time(slip: float, diameter: float, shot_density: float, air_density: float,
               air_viscosity: float, added_mass: bool) -> float:
     """tau [s] = 1 / drag_rate: the time a shot takes to relax to the air at the given slip."""
     ratio = air_density / shot_density
-    rate = drag_rate(slip, diameter, air_density, air_viscosity,
-                     inertia_factor(ratio, added_mass), ratio)
+    rate = _drag_rate(slip, diameter, air_density, air_viscosity,
+                      inertia_factor(ratio, added_mass), ratio)
     return 1.0 / rate
 
 

@@ -245,3 +245,19 @@ def test_morris_indices_of_a_study_that_is_not_morris():
         analysis.morris_indices(ds)
     with pytest.raises(analysis.NotApplicable, match="Sobol indices need a 'sobol' design"):
         analysis.sobol_indices(ds)
+
+
+def test_the_console_script_exits_with_main_s_status_and_flushed_output(tmp_path):
+    # doe.cli.entry skips the interpreter's teardown (os._exit): the status and the one line
+    # must still come out, and the exit handlers still run
+    import subprocess
+    import sys
+
+    script = ("import atexit, sys; atexit.register(lambda: print('handlers ran')); "
+              "from doe.cli import entry; sys.argv = ['peen-doe', 'simulate', 'missing.yaml']; "
+              "entry()")
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "missing.yaml" in done.stderr
+    assert done.stdout == "handlers ran\n"
