@@ -11,7 +11,9 @@ Leaving out what a scene does not ask for: ``flow`` (None: still air), ``drag`` 
 ``contacts`` (None: no shot-shot collisions), ``sizes`` (None: every shot has Params' radius and
 mass), ``hist`` and the logs (None: not recorded) are
 arguments whose None-ness numba sees at compile time, so each branch they guard is pruned from the
-compiled kernel, and each combination is its own cached specialisation.
+compiled kernel, and each combination is its own cached specialisation. Only drift and run
+write the event logs: every function below them is the same with and without the logs, and a
+kernel with logs compiles just those two on top of one without.
 
 The kernel is resumable: all of its state lives in arrays, and it returns at a step boundary
 when it needs room for more shots or the next chunk of emitted shots, so memory is bounded by the
@@ -85,6 +87,7 @@ KIN_COLUMNS = 14
 SHOT, RESTING, HELD, IMPACTS, VERSION, FAST = range(6)
 TAG_COLUMNS = 6
 WAITING, LEAVING = 1, 2  # the held column's values
+NO_VELOCITIES = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # a pair's, where shot_collision books none
 RELEASE = -2  # the partner of a queued event at which a LEAVING shot leaves (-1: the plate)
 State = namedtuple("State", ["kin", "tag", "clock"])
 # clock slots: time, steps, active shots, next injection row
@@ -482,8 +485,11 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
 
 
 @njit
-def plate_impact(kin, tag, i, t, p, counters, hist, ranges, impact_log, sizes):
-    """Shot i reaches the plate at time t: restitution, or rest below the rebound speed."""
+def plate_impact(kin, tag, i, p, counters, hist, ranges, sizes):
+    """Shot i reaches the plate: restitution, or rest below the rebound speed. Returns what an
+    impact log keeps: whether it was an impact (a touch is not), the normal velocity just
+    before, the incident and absorbed energies, whether it was the shot's first and whether it
+    rests now (drift logs it: the function is the same with and without the log)."""
     kin[i, Z] = radius_of(p, sizes, i)  # on the plate exactly: no centre below d/2 beyond round-off
     mass = mass_of(p, sizes, i)
     vz = kin[i, VZ]
@@ -491,7 +497,7 @@ def plate_impact(kin, tag, i, t, p, counters, hist, ranges, impact_log, sizes):
     if vz >= 0.0:  # the straight drift dipped to the plate, the shot itself is already rising:
         kin[i, VZ] = 0.0  # a touch, not an impact; it lifts off at the next kick
         tag[i, RESTING] = 1
-        return
+        return False, vz, 0.0, 0.0, False, True
     first = tag[i, IMPACTS] == 0
     rebound = -p.restitution * vz
     rests = rebound < p.rest_speed
@@ -502,18 +508,17 @@ def plate_impact(kin, tag, i, t, p, counters, hist, ranges, impact_log, sizes):
     else:
         absorbed = 0.5 * mass * vz * vz * (1.0 - p.restitution * p.restitution)
         kin[i, VZ] = rebound
-    incident = M.record_impact(counters, hist, ranges, impact_log, tag[i, SHOT], t, kin[i, X],
-                               kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY], vz, mass, absorbed,
-                               first, rests)
+    incident = M.record_impact(counters, hist, ranges, kin[i, X], kin[i, VX], kin[i, VY], vz,
+                               mass, absorbed, first, rests)
     if sizes is not None:
         M.record_size_impact(sizes.counters, sizes.hist, ranges, sizes.of_row[i], vz, incident,
                              absorbed, first)
     tag[i, IMPACTS] += 1
+    return True, vz, incident, absorbed, first, rests
 
 
 @njit
-def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counters, hist, ranges,
-                   collision_log, sizes):
+def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist, ranges, sizes):
     """Shots i and j touch at drift time t (both are there): a collision, or a sustained contact.
 
     A collision exchanges the normal impulse on the instantaneous velocities and is booked.
@@ -524,19 +529,23 @@ def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counte
 
     A shot past the plate's edge has left the scene (the step's end removes it): it meets
     nothing, and waits where it is until then.
+
+    Returns what a collision log keeps: whether it was a collision, and the pair's
+    instantaneous velocities just before and just after it (drift logs it: the function is the
+    same with and without the log).
     """
     if beyond_edge(kin[i, X], kin[i, Y], p) or beyond_edge(kin[j, X], kin[j, Y], p):
         for k in (i, j):
             if beyond_edge(kin[k, X], kin[k, Y], p):
                 kin[k, LOCAL_TIME] = h  # no more events this step (as a shot held at the nozzle)
             tag[k, VERSION] += 1  # the other one's queued events are re-found by schedule
-        return
+        return False, NO_VELOCITIES, NO_VELOCITIES
     dx = kin[j, X] - kin[i, X]
     dy = kin[j, Y] - kin[i, Y]
     dz = kin[j, Z] - kin[i, Z]
     dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dist == 0.0:  # coincident centres: no line of centres, nothing to exchange
-        return
+        return False, NO_VELOCITIES, NO_VELOCITIES
     nx, ny, nz = dx / dist, dy / dist, dz / dist
     to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
     to_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes)
@@ -544,14 +553,14 @@ def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counte
     vxj, vyj, vzj = kin[j, VX], kin[j, VY], kin[j, VZ]
     approach = (vxi - vxj) * nx + (vyi - vyj) * ny + (vzi - vzj) * nz
     bounce = approach >= p.rest_speed
+    before = (vxi, vyi, vzi, vxj, vyj, vzj)
+    after = NO_VELOCITIES
     if bounce:
         collide(kin, i, j, nx, ny, nz, mass_of(p, sizes, i), mass_of(p, sizes, j),
                 contacts.restitution, VX)
-        M.record_collision(counters, hist, ranges, collision_log, t_step + t,
-                           0.5 * (kin[i, X] + kin[j, X]), 0.5 * (kin[i, Y] + kin[j, Y]),
-                           0.5 * (kin[i, Z] + kin[j, Z]), tag[i, SHOT], tag[j, SHOT],
-                           vxi, vyi, vzi, vxj, vyj, vzj, kin[i, VX], kin[i, VY], kin[i, VZ],
-                           kin[j, VX], kin[j, VY], kin[j, VZ])  # (before from_instant re-kicks)
+        M.record_collision(counters, hist, ranges, 0.5 * (kin[i, X] + kin[j, X]),
+                           0.5 * (kin[i, Z] + kin[j, Z]), vzi, vzj)
+        after = (kin[i, VX], kin[i, VY], kin[i, VZ], kin[j, VX], kin[j, VY], kin[j, VZ])
     from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
     from_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes)
     if not bounce:
@@ -561,11 +570,12 @@ def shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counte
         if kin[k, VZ] != 0.0:
             tag[k, RESTING] = 0
         tag[k, VERSION] += 1
+    return bounce, before, after
 
 
 @njit
-def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast, grid,
-            centre, counters, trajectory_log, trajectory_shots, sizes, leaving):
+def release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast, grid, centre,
+            counters, sizes, leaving):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -580,10 +590,13 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
     search until its queued RELEASE event, at which release(..., leaving=i) looks again with
     the paths as they are then, and lets it leave, or makes it wait on. (leaving = -1: the
     drift's start, every waiting shot.)
+
+    Returns the shots it looked at: those of them not HELD any more have left (drift logs
+    their paths' first rows: the function is the same with and without the log).
     """
     waiting = waiting_in_order(tag, n) if leaving < 0 else np.full(1, leaving)
     if waiting.size == 0:  # most steps
-        return
+        return waiting
     cell_of, order, start, dims = cells
     span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bulk_x, bulk_y, bulk_z = grid
     c_x, c_y, c_z = centre
@@ -656,7 +669,6 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
             if due == kin[i, SYNC]:  # still clear: it leaves (it had its kick)
                 tag[i, HELD] = 0
                 kin[i, LOCAL_TIME] = due
-                log_release(kin, tag, i, t_step, trajectory_log, trajectory_shots)
                 continue
             wait_again(kin, tag, i, h, p)  # a neighbour's contact put it on the spot
         if due >= h:
@@ -672,8 +684,7 @@ def release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast
         if contacts is not None and due > 0.0:  # contacts before due may cover its spot
             tag[i, HELD] = LEAVING
             kin[i, LOCAL_TIME] = h  # (schedule queues its RELEASE at due)
-            continue
-        log_release(kin, tag, i, t_step, trajectory_log, trajectory_shots)
+    return waiting
 
 
 @njit
@@ -713,12 +724,14 @@ def wait_again(kin, tag, i, h, p):
 
 
 @njit
-def log_release(kin, tag, i, t_step, trajectory_log, trajectory_shots):
-    """The first trajectory row of shot i: where and when it leaves the nozzle."""
+def log_releases(kin, tag, shots, t_step, trajectory_log, trajectory_shots):
+    """The first trajectory row of each of these shots that has left the nozzle (release's
+    return): where and when it left."""
     if trajectory_log is not None:
-        if tag[i, SHOT] < trajectory_shots:
-            M.log_row(trajectory_log, (float(tag[i, SHOT]), t_step + kin[i, SYNC], kin[i, X],
-                                       kin[i, Y], kin[i, Z]))
+        for i in shots:
+            if tag[i, HELD] == 0 and tag[i, SHOT] < trajectory_shots:
+                M.log_row(trajectory_log, (float(tag[i, SHOT]), t_step + kin[i, SYNC], kin[i, X],
+                                           kin[i, Y], kin[i, Z]))
 
 
 @njit
@@ -799,9 +812,9 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             cells = build_cells(kin, n, side_x, side_y, side_z,
                                 contacts.max_cells_per_shot * n + 64)
         if start_time == 0.0 and not released:
-            release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast, grid,
-                    (cx, cy, cz), counters, trajectory_log, trajectory_shots, sizes,
-                    np.int64(-1))
+            left = release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast, grid,
+                           (cx, cy, cz), counters, sizes, np.int64(-1))
+            log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
         schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, queue, np.bool_(True), fast,
@@ -825,16 +838,30 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 break
             advance(kin, i, t)
             if j == RELEASE:
-                release(kin, tag, n, h, t_step, p, flow, drag, contacts, cells, fast, n_fast,
-                        grid, (cx, cy, cz), counters, trajectory_log, trajectory_shots, sizes, i)
+                left = release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast,
+                               grid, (cx, cy, cz), counters, sizes, i)
+                log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
                 to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
-                plate_impact(kin, tag, i, t_step + t, p, counters, hist, ranges, impact_log, sizes)
+                impact, vz, incident, absorbed, first, rests = plate_impact(
+                    kin, tag, i, p, counters, hist, ranges, sizes)
+                if impact_log is not None and impact:
+                    M.log_row(impact_log, (float(tag[i, SHOT]), t_step + t, kin[i, X], kin[i, Y],
+                                           kin[i, Z], kin[i, VX], kin[i, VY], vz, incident,
+                                           absorbed, 1.0 if first else 0.0,
+                                           1.0 if rests else 0.0))
                 from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
             elif contacts is not None:  # (a None test, so numba prunes it without contacts)
                 advance(kin, j, t)
-                shot_collision(kin, tag, i, j, t, t_step, h, p, flow, drag, contacts, counters,
-                               hist, ranges, collision_log, sizes)
+                bounce, before, after = shot_collision(kin, tag, i, j, t, h, p, flow, drag,
+                                                       contacts, counters, hist, ranges, sizes)
+                if collision_log is not None and bounce:
+                    M.log_row(collision_log, (t_step + t, 0.5 * (kin[i, X] + kin[j, X]),
+                                              0.5 * (kin[i, Y] + kin[j, Y]),
+                                              0.5 * (kin[i, Z] + kin[j, Z]), float(tag[i, SHOT]),
+                                              float(tag[j, SHOT])))
+                    M.log_row(collision_log, before)
+                    M.log_row(collision_log, after)
             for k in (i, j):
                 if k < 0:
                     continue

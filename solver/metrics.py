@@ -112,10 +112,10 @@ def add_to_histogram(hist: np.ndarray, ranges: np.ndarray, row: int, value: floa
 
 
 @njit
-def record_impact(counters, hist, ranges, log, shot, t, x, y, z, vx, vy, vz, mass,
-                  absorbed, first, resting) -> float:
-    """Book one plate impact; (vx, vy, vz) is the velocity just before it (vz < 0), absorbed
-    the energy the plate takes from it. Returns its incident energy."""
+def record_impact(counters, hist, ranges, x, vx, vy, vz, mass, absorbed, first,
+                  resting) -> float:
+    """Book one plate impact at x; (vx, vy, vz) is the velocity just before it (vz < 0),
+    absorbed the energy the plate takes from it. Returns its incident energy."""
     speed_n = -vz
     incident = 0.5 * mass * (vx * vx + vy * vy + vz * vz)
     counters[PLATE_IMPACTS] += 1.0
@@ -136,9 +136,6 @@ def record_impact(counters, hist, ranges, log, shot, t, x, y, z, vx, vy, vz, mas
         add_to_histogram(hist, ranges, np.int64(IMPACT_VELOCITY), speed_n, 1.0, counters)
         add_to_histogram(hist, ranges, np.int64(INCIDENT_ENERGY_X), x * 1e3, incident, counters)
         add_to_histogram(hist, ranges, np.int64(ABSORBED_ENERGY_X), x * 1e3, absorbed, counters)
-    if log is not None:
-        log_row(log, (float(shot), t, x, y, z, vx, vy, vz, incident, absorbed,
-                      1.0 if first else 0.0, 1.0 if resting else 0.0))
     return incident
 
 
@@ -163,10 +160,9 @@ def record_size_impact(size_counters, size_hist, ranges, size_class, vz, inciden
 
 
 @njit
-def record_collision(counters, hist, ranges, log, t, x, y, z, shot_i, shot_j,
-                     vxi, vyi, vzi, vxj, vyj, vzj, uxi, uyi, uzi, uxj, uyj, uzj) -> None:
-    """Book one shot-shot collision at contact point (x, y, z); velocities v just before it and
-    u just after it (both instantaneous, at t)."""
+def record_collision(counters, hist, ranges, x, z, vzi, vzj) -> None:
+    """Book one shot-shot collision at contact point (x, ., z); vzi and vzj: the two shots'
+    instantaneous vertical velocities just before it."""
     counters[COLLISIONS] += 1.0
     counters[SUM_COLLISION_Z] += z
     if hist is not None:
@@ -174,9 +170,6 @@ def record_collision(counters, hist, ranges, log, t, x, y, z, shot_i, shot_j,
         add_to_histogram(hist, ranges, np.int64(COLLISION_Z), z * 1e3, 1.0, counters)
         add_to_histogram(hist, ranges, np.int64(COLLISION_VZ), vzi, 1.0, counters)
         add_to_histogram(hist, ranges, np.int64(COLLISION_VZ), vzj, 1.0, counters)
-    if log is not None:
-        log_row(log, (t, x, y, z, float(shot_i), float(shot_j), vxi, vyi, vzi, vxj, vyj, vzj,
-                      uxi, uyi, uzi, uxj, uyj, uzj))
 
 
 @njit

@@ -1,13 +1,14 @@
 """Compiling one kernel specialisation on several processes at once.
 
-numba compiles a kernel as one tree, callees first, in one process: 17-20 s of CPU for the
-runs' kernel of Table 2, while the second core compiles the base figures' kernel. But a callee
+numba compiles a kernel as one tree, callees first, in one process: about 20 s of CPU for the
+runs' kernel of Table 2. But a callee
 compiled in another process and saved to numba's on-disk cache is loaded, not compiled again,
 when the kernel's own compile reaches it (the dispatcher looks in the cache first). So the
 runner first has each worker compile one share of the kernel's large callees (``compile_share``),
 then one worker compiles the kernel itself on top of them while the other compiles the next
-kernel (on 2 workers: the base figures', as it draws them), which loads the callees whose types
-it shares (those without the event logs).
+kernel (on 2 workers: the base figures', as it draws them), which loads every callee but drift
+and run: the event logs are written by drift, so no other function's types depend on them
+(the base figures' kernel then compiles in 6.6 s instead of 11.2 s).
 
 Each callee is compiled for the argument types its caller passes, typed from stand-ins of the
 scene's own kernel inputs (``solver.simulation.kernel_inputs``). A stand-in of another type
@@ -55,15 +56,15 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
         "kick": (kin, tag, i, i, x, np.bool_(True), p, flow, drag, counters, sizes),
         "schedule": (kin, tag, i, i, x, p, contacts, cells, k.queue, np.bool_(True), fast, i,
                      grid, sizes),
-        "release": (kin, tag, i, x, x, p, flow, drag, contacts, cells, fast, i, grid,
-                    (x, x, x), counters, k.trajectory_log, sc.trajectories, sizes, i),
+        "release": (kin, tag, i, x, p, flow, drag, contacts, cells, fast, i, grid, (x, x, x),
+                    counters, sizes, i),
         "to_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
         "from_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
-        "shot_collision": (kin, tag, i, i, x, x, x, p, flow, drag, contacts, counters, k.hist,
-                           k.ranges, k.collision_log, sizes),
+        "shot_collision": (kin, tag, i, i, x, x, p, flow, drag, contacts, counters, k.hist,
+                           k.ranges, sizes),
         "build_cells": (kin, i, x, x, x, i),
         "reorder": (kin, tag, i, x, sizes),
-        "plate_impact": (kin, tag, i, x, p, counters, k.hist, k.ranges, k.impact_log, sizes),
+        "plate_impact": (kin, tag, i, p, counters, k.hist, k.ranges, sizes),
         "_velocity_bounds": (kin, i),
         "grow": (times, ints),
     }
