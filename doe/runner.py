@@ -433,12 +433,15 @@ def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
     try:
         if kernels:
             yield None, _compile_on_dask(client, kernels)
-        futures = {client.submit(execute_run, model, run.scene, pure=False): run
-                   for run in runs}
+        # in batches, as on the process pool: one task per run ran Table 2 at 80 runs/s on a
+        # local 2-worker cluster, its scheduling costing more than the runs
+        cluster_workers = max(1, len(client.scheduler_info()["workers"]))
+        futures = {client.submit(_execute_batch, model, [run.scene for run in batch],
+                                 pure=False): batch for batch in _batches(runs, cluster_workers)}
         if side_task is not None:  # here: a cluster's workers need not share our disk
             yield None, side_task()
         for future in dask_completed(futures):
-            yield futures[future], future.result()
+            yield from zip(futures[future], future.result(), strict=True)
     finally:
         client.close()
         if cluster is not None:
