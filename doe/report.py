@@ -192,7 +192,7 @@ def _note(text: str) -> str:
 
 def _table(frame: pd.DataFrame) -> str:
     return frame.to_html(index=False, classes="data", border=0, na_rep="",
-                         float_format=lambda v: f"{v:.4g}")
+                         float_format=lambda v: f"{v + 0.0:.4g}")  # (+ 0.0: -0 reads 0)
 
 
 def _html_page(name: str, titles: list[str], body: str, kind: str = "Study") -> str:

@@ -91,6 +91,12 @@ def test_p_values_below_the_float_floor_are_written_as_such():
     assert report._p_value(0.0123) == "0.012"
 
 
+def test_tables_write_a_value_rounded_to_minus_zero_as_0():
+    html = report._table(pd.DataFrame({"S1": [-0.0, np.round(-3e-4, 3), 0.25]}))
+    cells = re.findall(r"<td>(.*?)</td>", html)
+    assert cells == ["0", "0", "0.25"]
+
+
 def test_sobol_report_shows_indices_and_convergence(tmp_path):
     ds = sobol_dataset(64, False)
     study = tmp_path / "sobol"
