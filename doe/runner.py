@@ -399,19 +399,27 @@ def _process_pool(runs: list[Run], model: Callable, workers: int, scheduler: str
 
 
 def _compile_on_dask(client: Any, kernels: list[Mapping]) -> KernelsReady:
-    """Compile each kernel on one worker, all at once (numba writes them to its on-disk cache
-    beside the solver's sources), then have every worker load them all: on one machine or a
+    """Compile the first kernel's callees in shares on several workers (solver/warmup.py), then
+    each kernel on one worker, all at once (numba writes them to its on-disk cache beside the
+    solver's sources), then have every worker load them all: on one machine or a
     shared filesystem each worker loads them from that cache in well under a second instead of
     compiling them itself. Workers that do not share the filesystem compile what they lack
     here, in parallel with each other, still before any run starts."""
+    from solver.warmup import SHARES, compile_share
+
     start = time.perf_counter()
     client.wait_for_workers(1)
+    workers = list(client.scheduler_info()["workers"])
+    if len(workers) > 1:  # the first kernel's callees in shares, on as many workers at once,
+        # as on the process pool (solver/warmup.py); then its compile loads them
+        client.gather([client.submit(compile_share, kernels[0], k, pure=False, workers=[worker],
+                                     allow_other_workers=False)
+                       for k, worker in enumerate(workers[:len(SHARES)])])
     futures = [client.submit(compile_kernels, [scene], pure=False) for scene in kernels]
     compiled = sum(client.gather(futures))
     # as tasks, one per worker (client.run would block each worker's event loop meanwhile)
     futures = [client.submit(compile_kernels, kernels, pure=False, workers=[worker],
-                             allow_other_workers=False)
-               for worker in client.scheduler_info()["workers"]]
+                             allow_other_workers=False) for worker in workers]
     compiled += sum(client.gather(futures))
     return KernelsReady(len(kernels), compiled, time.perf_counter() - start)
 
