@@ -259,7 +259,10 @@ def test_table_matches_series_at_nodes():
 def test_table_layout():
     t = reference_table()
     assert t.u_r.shape == t.u_z.shape == (flow.DEFAULT_NZ, flow.DEFAULT_NR)
-    assert t.u_r.flags.c_contiguous and t.u_r.dtype == np.float64 and not t.u_r.flags.writeable
+    # the kernel reads nodes: a node's (u_r, u_z) side by side, C order; u_r, u_z are its views
+    assert t.nodes.shape == (flow.DEFAULT_NZ, flow.DEFAULT_NR, 2) and t.nodes.flags.c_contiguous
+    assert np.shares_memory(t.u_r, t.nodes) and np.array_equal(t.u_z, t.nodes[..., 1])
+    assert t.nodes.dtype == np.float64 and not (t.nodes.flags.writeable or t.u_r.flags.writeable)
     np.testing.assert_allclose(t.r, np.linspace(0.0, t.r_max, t.nr), rtol=0, atol=1e-15)
     assert t.z[0] == t.z_min and t.z[-1] == t.z_max and np.all(np.diff(t.z) > 0)
     assert np.diff(t.z)[0] < 0.01 < np.diff(t.z)[-1]  # graded towards the plate
@@ -267,9 +270,9 @@ def test_table_layout():
     np.testing.assert_allclose(flow.s_of_z(flow.z_of_s(s, 0.1, 25, 6.0), 0.1, 25, 6.0), s,
                                rtol=0, atol=1e-14)
     tup = t.arrays()
-    assert tup[0] is t.u_r and tup[1] is t.u_z
-    assert tup[2:] == (t.r_max, t.z_min, t.z_max, t.grading, t.nr, t.nz)
-    assert [type(v) for v in tup[2:]] == [float] * 4 + [int] * 2
+    assert tup[0] is t.nodes
+    assert tup[1:] == (t.r_max, t.z_min, t.z_max, t.grading, t.nr, t.nz)
+    assert [type(v) for v in tup[1:]] == [float] * 4 + [int] * 2
 
 
 @numba.njit
