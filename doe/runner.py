@@ -27,7 +27,7 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -446,10 +446,17 @@ def _dask(runs: list[Run], model: Callable, workers: int, scheduler: str | None,
         cluster_workers = max(1, len(client.scheduler_info()["workers"]))
         futures = {client.submit(_execute_batch, model, [run.scene for run in batch],
                                  pure=False): batch for batch in _batches(runs, cluster_workers)}
-        if side_task is not None:  # here: a cluster's workers need not share our disk
-            yield None, side_task()
-        for future in dask_completed(futures):
-            yield from zip(futures[future], future.result(), strict=True)
+        # the side task here (a cluster's workers need not share our disk), in a thread, so
+        # that the runs finishing meanwhile are counted as they finish, not all after it
+        with ThreadPoolExecutor(1) as thread:
+            side = None if side_task is None else thread.submit(side_task)
+            for future in dask_completed(futures):
+                yield from zip(futures[future], future.result(), strict=True)
+                if side is not None and side.done():
+                    yield None, side.result()
+                    side = None
+            if side is not None:
+                yield None, side.result()
     finally:
         client.close()
         if cluster is not None:

@@ -98,6 +98,24 @@ def test_dask_gives_the_same_dataset_as_the_pool(tmp_path, tiny_study):
     xr.testing.assert_identical(comparable(pool), comparable(remote))
 
 
+def test_dask_counts_runs_while_the_side_task_draws(tiny_study):
+    # the base figures are drawn in the client, beside the cluster's runs: the runs finishing
+    # meanwhile come back as they finish (the meter counts them), the note once, after them
+    pytest.importorskip("distributed")
+    from doe.runner import _dask
+
+    runs = load_study(tiny_study).runs
+
+    def slow_figures() -> str:
+        time.sleep(3.0)
+        return "drawn"
+
+    items = list(_dask(runs, noisy, 2, None, slow_figures))
+    assert [record for run, record in items if run is None] == ["drawn"]
+    assert items[0][0] is not None  # a run first: not held back behind the drawing
+    assert sorted(run.index for run, _ in items if run is not None) == list(range(len(runs)))
+
+
 def test_resume_and_edit_recompute_only_what_changed(tmp_path, tiny_study, call_log):
     first = run_study(tiny_study, workers=1, out_dir=tmp_path, model=logged, progress="off")
     assert len(calls(call_log)) == 18
