@@ -53,8 +53,6 @@ class Nozzle:
     scene: Scene
 
     def __post_init__(self) -> None:
-        # spawn(n) children are fixed by index: a stream added at the end leaves the others
-        self._streams = np.random.SeedSequence(self.scene.seed).spawn(len(STREAMS))
         self._generators: dict[str, np.random.Generator] = {}
         self.k, self.centreline_velocity = jet_parameters(self.scene)
         self.rate = emission_rate(self.scene)
@@ -62,9 +60,12 @@ class Nozzle:
 
     def _stream(self, name: str) -> np.random.Generator:
         """The generator of one stream, made when first drawn from (a 2D scene without jitter
-        or sizes draws from half of them)."""
+        or sizes draws from half of them). Its seed is SeedSequence(seed).spawn(n)'s child at the
+        stream's index, made alone (children are fixed by index: a stream added at the end
+        leaves the others; spawning all six cost 40 us a run)."""
         if name not in self._generators:
-            self._generators[name] = np.random.default_rng(self._streams[STREAMS.index(name)])
+            self._generators[name] = np.random.default_rng(np.random.SeedSequence(
+                self.scene.seed, spawn_key=(STREAMS.index(name),)))
         return self._generators[name]
 
     def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:

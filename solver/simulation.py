@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -286,9 +287,18 @@ def _histograms(hist: np.ndarray | None, ranges: np.ndarray) -> dict[str, Histog
         return {}
     out = {}
     for row, (name, (quantity, units, weight)) in enumerate(HISTOGRAMS.items()):
-        edges = np.linspace(ranges[row, 0], ranges[row, 1], hist.shape[1] + 1)
+        edges = _edges(float(ranges[row, 0]), float(ranges[row, 1]), hist.shape[1])
         out[name] = Histogram(name, edges, hist[row].copy(), quantity, units, weight)
     return out
+
+
+@functools.lru_cache(maxsize=256)
+def _edges(low: float, high: float, bins: int) -> np.ndarray:
+    """A histogram's bin edges, read-only and shared by the runs of a study (np.linspace cost
+    each run 40 us for its seven histograms)."""
+    edges = np.linspace(low, high, bins + 1)
+    edges.flags.writeable = False
+    return edges
 
 
 def _speed_histograms(result: SimulationResult, sc: Scene) -> list[tuple[float, Histogram]]:
