@@ -1,14 +1,14 @@
 """Compiling one kernel specialisation on several processes at once.
 
 numba compiles a kernel as one tree, callees first, in one process: about 20 s of CPU for the
-runs' kernel of Table 2. But a callee
-compiled in another process and saved to numba's on-disk cache is loaded, not compiled again,
-when the kernel's own compile reaches it (the dispatcher looks in the cache first). So the
-runner first has each worker compile one share of the kernel's large callees (``compile_share``),
-then one worker compiles the kernel itself on top of them while the other compiles the next
-kernel (on 2 workers: the base figures', as it draws them), which loads every callee but drift
-and run: the event logs are written by drift, so no other function's types depend on them
-(the base figures' kernel then compiles in 6.6 s instead of 11.2 s).
+runs' kernel of Table 2. But a callee compiled in another process and saved to numba's on-disk
+cache is loaded, not compiled again, when the kernel's own compile reaches it (the dispatcher
+looks in the cache first). So the runner first has each worker compile one share of the
+kernel's callees (``compile_share``), then one worker compiles the kernel itself on top of
+them while the other compiles the next kernel (on 2 workers: the base figures', as it draws
+them), which loads every callee but drift and run: the event logs are written by drift, so no
+other function's types depend on them (the base figures' kernel then compiles in 6.6 s
+instead of 11.2 s).
 
 Each callee is compiled for the argument types its caller passes, typed from stand-ins of the
 scene's own kernel inputs (``solver.simulation.kernel_inputs``). A stand-in of another type
