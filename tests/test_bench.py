@@ -37,22 +37,35 @@ def test_baseline_reaches_the_plate_in_3d():
     assert all(g["vz_impact"] < 0 and math.isfinite(g["t_impact"]) for g in got)
 
 
-def test_scaling_study_large_sobol_and_summary(tmp_path, monkeypatch):
+# The parts that run fresh interpreters, one test each, so that pytest-xdist spreads them
+# over its workers (together they took 30 s on one)
+
+
+def test_scaling_part(tmp_path):
     scaling = bench.scaling_part(targets=(10,), repeats=1, dimensions=(2,),
                                  point_timeout=120, sim_time=0.004, out_dir=tmp_path)
     assert [(r["target"], r["collisions"]) for r in scaling.rows] == [(10, False), (10, True)]
     assert all(r["in_flight"] > 0 for r in scaling.rows)
     assert (tmp_path / "scaling.png").exists()
+
+
+def test_study_part(monkeypatch):
     # (one alone-and-pair round of the capacity probe, not two: three fresh interpreters fewer)
     monkeypatch.setattr(bench, "parallel_capacity",
                         functools.partial(bench.parallel_capacity, repeats=1))
     study = bench.study_part(repeats=1, sizes=(1,), shots=3, capacity_seconds=0.2, table2=False)
     assert study.rows[-1]["capacity"] > 0
     assert [r["workers"] for r in study.rows] == [1, 2, "ratio", "capacity"]
+
+
+def test_large_part():
     large = bench.large_part(shots=(20, 40), repeats=1)
     assert [(r["shots"], r["events"]) for r in large.rows] == [(20, False), (40, False),
                                                                (40, True)]
     assert all(r["peak_rss_mb"] > 0 for r in large.rows)
+
+
+def test_sobol_part():
     sobol = bench.sobol_part(N=2, shots=3, workers=1, progress="off")
     assert sobol.rows[0]["runs"] == 2 * (2 * 5 + 2)
 
