@@ -622,7 +622,7 @@ def interpolate(table: tuple, r: float, z: float) -> tuple[float, float]:
     (nz, nr, 2) float64 array of (u_r, u_z), four floats, two ints. r is clamped to [0, r_max]
     (shots leave at the plate edge, so r > r_max is only met in their last step) and z to
     [z_min, z_max]. NaN reads a table edge instead of memory outside it. About 30 ns a call
-    (random points); a node's two components side by side ran the kernel 4-5 % faster than two
+    (random points); a node's two components side by side ran the kernel 3.6-4.8 % faster than two
     separate arrays (medians of 6 interleaved processes, Table 2 points and the reference scenes).
     """
     nodes, r_max, z_min, z_max, grading, nr, nz = table
