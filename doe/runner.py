@@ -714,12 +714,9 @@ def run_study_parts(
 
 
 def _last_is_base_alone(kernels: list[Mapping], base: Mapping | None) -> bool:
-    """Whether the last kernel scene is the base figures' and no run shares its kernel."""
-    from solver.simulation import kernel_variant
-
-    if base is None or not kernels or kernels[-1] is not base:
-        return False
-    return kernel_variant(base) not in {kernel_variant(k) for k in kernels[:-1]}
+    """Whether the last kernel scene is the base figures' and no run shares its kernel: it is
+    in kernel_scenes' list, given last, only if no run's scene came with its kernel first."""
+    return base is not None and bool(kernels) and kernels[-1] is base
 
 
 def _note(progress: str | None, text: str) -> None:

@@ -256,7 +256,7 @@ def _size_histograms(sizes: K.Sizes, ranges: np.ndarray, diameters: np.ndarray
     1_18mm: the 1.18 mm shots), on the bins of the histogram of all shots."""
     quantity, units, weight = HISTOGRAMS["impact_velocity"]
     row = M.HIST_NAMES.index("impact_velocity")
-    edges = np.linspace(ranges[row, 0], ranges[row, 1], sizes.hist.shape[1] + 1)
+    edges = _edges(float(ranges[row, 0]), float(ranges[row, 1]), sizes.hist.shape[1])
     out = {}
     for k, d in enumerate(diameters):
         name = size_histogram_name(d)

@@ -352,3 +352,17 @@ def test_kernel_scenes_one_per_specialisation(tiny_study):
     figures = study.base_scene(BASE_OUTPUTS)
     scenes = [run.scene for run in study.runs] + [still, figures, still]
     assert kernel_scenes(scenes) == [study.runs[0].scene, still, figures]
+
+
+def test_runs_carry_their_scenes_kernel_variant(tiny_study):
+    # the runner groups runs by the variant the study found when it checked each scene; a
+    # factor may change it (here the trajectories: a kernel with the path log)
+    from doe.runner import kernel_scenes
+    from solver.simulation import kernel_variant
+
+    tiny_study["factors"]["paths"] = {"path": "outputs.trajectories", "levels": [0, 2]}
+    runs = load_study(tiny_study).runs
+    assert all(run.kernel == kernel_variant(run.scene) for run in runs)
+    assert len({run.kernel for run in runs}) == 2
+    scenes = [run.scene for run in runs]
+    assert kernel_scenes(scenes, [run.kernel for run in runs]) == kernel_scenes(scenes)
