@@ -124,3 +124,18 @@ def build_cells(pos: np.ndarray, n: int, size_x: float, size_y: float, size_z: f
         order[fill[c]] = i
         fill[c] += 1
     return cell_of, order, start, dims
+
+
+@njit
+def cell_candidates(start: np.ndarray, dims: np.ndarray) -> float:
+    """About how many pairs a sweep of build_cells' grid tests, each shot against the shots of
+    its cell and the cells around (3 per axis that has more than one): the neighbours' count
+    times the sum over cells of count^2, halved (each pair once)."""
+    neighbours = 1
+    for k in range(3):
+        neighbours *= min(3, dims[k])
+    total = 0.0
+    for c in range(start.size - 1):
+        count = start[c + 1] - start[c]
+        total += count * count
+    return 0.5 * neighbours * total

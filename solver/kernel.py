@@ -30,6 +30,7 @@ import numpy as np
 from solver import metrics as M
 from solver.contacts import (
     build_cells,
+    cell_candidates,
     collide,
     pair_time_of_impact,
     plate_time_of_impact,
@@ -51,6 +52,7 @@ REORDER_EVERY = 16
 REORDER_BOX_RADII = 16.0
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 MAX_SUBSTEPS = 32  # of path_velocity, per shot and step
+BOX_MARGIN = 1e-6  # of a shot's radius, added to its swept box: round-off never rejects a pair
 
 Params = namedtuple("Params", [
     "step", "order", "radius", "mass", "half_width", "standoff", "inv_flow_length",
@@ -64,8 +66,11 @@ Params = namedtuple("Params", [
 Drag = namedtuple("Drag", ["diameter", "air_density", "air_viscosity", "inertia_factor",
                            "density_ratio"])
 # all_pairs_max: up to this many shots in flight every pair is tested, in one tight loop, with
-# no bounds and no grid (the cells' sweep costs more per candidate than it saves below it)
-Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot", "all_pairs_max"])
+# no bounds and no grid (the cells' sweep costs more per candidate than it saves below it);
+# above it, cell_cost: what a candidate of the cells' sweep costs against one pair's box test
+# in that loop (each drift takes the cheaper, from the cells' occupancy: cell_candidates)
+Contacts = namedtuple("Contacts", ["restitution", "max_cells_per_shot", "all_pairs_max",
+                                   "cell_cost"])
 # Mixed sizes: the size class of the shot in each state row (it moves with the row), and per
 # class the radius, mass and diameter, the class's counters (metrics.SIZE_*) and its impact
 # velocity histogram (None without histograms). Params.radius is then the largest radius: the
@@ -349,6 +354,37 @@ def advance(kin, i, t):
 
 
 @njit(inline="always")
+def sweep_box(kin, boxes, k, h, radius):
+    """Column k of boxes: the box that shot k's sphere (of the given radius) sweeps on its
+    straight path over the rest of the drift, (x_lo, x_hi, y_lo, y_hi, z_lo, z_hi); empty for a
+    shot out of the drift's searches (its time at h). Two shots can only touch within the drift
+    if their boxes overlap, so this one comparison per axis rejects most pairs before pair_hit
+    (a rejected pair is never tested exactly; a box is made again whenever its shot's path
+    changes: a contact, leaving the nozzle)."""
+    span = h - kin[k, LOCAL_TIME]
+    if span <= 0.0:
+        for c in range(3):
+            boxes[2 * c, k] = np.inf
+            boxes[2 * c + 1, k] = -np.inf
+        return
+    reach = radius * (1.0 + BOX_MARGIN)
+    for c in range(3):
+        start = kin[k, X + c]
+        end = start + kin[k, VX + c] * span
+        boxes[2 * c, k] = min(start, end) - reach
+        boxes[2 * c + 1, k] = max(start, end) + reach
+
+
+@njit(inline="always")
+def boxes_apart(boxes, box, j):
+    """Whether shot j's swept box (boxes' column j) and box are apart on some axis: one branch
+    on the axes' largest gap (a branch per axis mispredicts on most pairs, and ran the 3D
+    reference scene's kernel 1.6x slower)."""
+    return max(boxes[0, j] - box[1], box[0] - boxes[1, j], boxes[2, j] - box[3],
+               box[2] - boxes[3, j], boxes[4, j] - box[5], box[4] - boxes[5, j]) > 0.0
+
+
+@njit(inline="always")
 def beyond_edge(x, y, p):
     """Whether (x, y) lies beyond the plate's edge: a shot there has left the scene, and one
     reaching z = d/2 there passes the plate instead of hitting it."""
@@ -397,8 +433,8 @@ def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, con
 
 
 @njit
-def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fast, n_fast,
-             grid, sizes):
+def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_only, fast,
+             n_fast, grid, sizes):
     """Queue the next plate contact of shots first..last-1, and their contacts with other shots,
     within the drift. later_only: the initial pass, which queues each pair once.
 
@@ -413,6 +449,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
     contact = 2.0 * p.radius
     for i in range(first, last):
         ti0 = kin[i, LOCAL_TIME]
+        box = (boxes[0, i], boxes[1, i], boxes[2, i], boxes[3, i], boxes[4, i], boxes[5, i])
         if ti0 >= h:  # waiting at the nozzle through this step: no events, but its leaving
             if tag[i, HELD] == LEAVING:
                 push(times, ints, size, kin[i, SYNC], i, RELEASE, tag[i, VERSION], 0)
@@ -427,7 +464,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
             # (its own loop, like the fast list's below: one loop for both, choosing its
             # candidates per pair, ran the 2D kernel 2 % and the 3D one 4 % slower)
             for j in range(i + 1 if later_only else 0, order.size):
-                if j == i or kin[j, LOCAL_TIME] >= h:
+                if boxes_apart(boxes, box, j) or j == i or kin[j, LOCAL_TIME] >= h:
                     continue
                 hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
                                kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
@@ -453,7 +490,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
             else:
                 for q in range(n_fast):
                     j = fast[q]
-                    if j == i or kin[j, LOCAL_TIME] >= h:
+                    if boxes_apart(boxes, box, j) or j == i or kin[j, LOCAL_TIME] >= h:
                         continue
                     hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
                                    kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX],
@@ -476,6 +513,8 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, queue, later_only, fa
                             continue  # a fast shot queues its own pairs with bulk shots
                         if later_only and j < i and tag[j, FAST] == i_fast:
                             continue  # queued from j's side
+                        if boxes_apart(boxes, box, j):
+                            continue
                         hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY],
                                        kin[i, VZ], ti0, kin[j, X], kin[j, Y], kin[j, Z],
                                        kin[j, VX], kin[j, VY], kin[j, VZ], kin[j, LOCAL_TIME],
@@ -772,6 +811,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     no_cells = np.empty(0, np.int64)
     cells = (no_cells, no_cells, no_cells, np.ones(3, np.int64))
     fast = np.empty(n, np.int64)
+    boxes = np.empty((6, n if contacts is not None else 0))
     while True:
         size[0] = 0
         # A pair can only meet within the rest of the drift if, on every axis k, its centres
@@ -785,11 +825,9 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
         n_fast = np.int64(0)  # not the literal 0: callees typed on it would compile twice
+        side_x, side_y, side_z = np.inf, np.inf, np.inf
         all_pairs = contacts is not None and n <= contacts.all_pairs_max
-        if all_pairs:
-            for i in range(n):
-                tag[i, FAST] = 0
-        elif contacts is not None:
+        if contacts is not None and not all_pairs:
             (cx, cy, cz), (bx, by, bz) = _velocity_bounds(kin, n)
             for i in range(n):
                 kin[i, BX] = max(SPEED_MARGIN * abs(kin[i, VX] - cx), bx)
@@ -802,23 +840,36 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                     fast_x = max(fast_x, kin[i, BX])
                     fast_y = max(fast_y, kin[i, BY])
                     fast_z = max(fast_z, kin[i, BZ])
-        side_x = 2.0 * p.radius + 2.0 * bx * span
-        side_y = 2.0 * p.radius + 2.0 * by * span
-        side_z = 2.0 * p.radius + 2.0 * bz * span
-        if all_pairs:  # one cell holds every shot
-            side_x, side_y, side_z = np.inf, np.inf, np.inf
-        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
-        if contacts is not None:
+            side_x = 2.0 * p.radius + 2.0 * bx * span
+            side_y = 2.0 * p.radius + 2.0 * by * span
+            side_z = 2.0 * p.radius + 2.0 * bz * span
             cells = build_cells(kin, n, side_x, side_y, side_z,
                                 contacts.max_cells_per_shot * n + 64)
+            # where the shots' spread is not much wider than a step's travel (a jet whose
+            # shots cross the scene in a few steps), the cells hold most shots each, and
+            # testing every pair's boxes is cheaper than sweeping them
+            all_pairs = (contacts.cell_cost * cell_candidates(cells[2], cells[3])
+                         > 0.5 * n * n)
+        if all_pairs:  # one cell holds every shot, and no bounds are kept
+            for i in range(n):
+                tag[i, FAST] = 0
+            n_fast = np.int64(0)
+            cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
+            side_x, side_y, side_z = np.inf, np.inf, np.inf
+            cells = build_cells(kin, n, side_x, side_y, side_z, 64)
+        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
         if start_time == 0.0 and not released:
             left = release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast, grid,
                            (cx, cy, cz), counters, sizes, np.int64(-1))
             log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
-        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, queue, np.bool_(True), fast,
-                 n_fast, grid, sizes)
+        if contacts is not None:
+            for i in range(n):
+                sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, queue, np.bool_(True),
+                 fast, n_fast, grid, sizes)
         if size[1]:  # the queue overflowed: grow it and schedule again
             times, ints = grow(times, ints)
             size[1] = 0
@@ -883,8 +934,10 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                         fast_z = max(fast_z, kin[k, BZ])
                         grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by,
                                 bz)
-                schedule(kin, tag, k, k + 1, h, p, contacts, cells, queue, np.bool_(False), fast,
-                         n_fast, grid, sizes)
+                if contacts is not None:
+                    sweep_box(kin, boxes, k, h, radius_of(p, sizes, k))
+                schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, queue, np.bool_(False),
+                         fast, n_fast, grid, sizes)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
                 restart = t
                 break

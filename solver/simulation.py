@@ -32,10 +32,16 @@ from solver.step import path_error
 
 CHUNK_SHOTS = 65536  # shots sampled per chunk: bounds memory whatever the shots per run
 MAX_CELLS_PER_SHOT = 8
-# shots in flight up to which every pair is tested instead of searching cells: where the two
-# cost the same per shot-step on clouds at the reference jet's density (bench's scaling scenes:
-# 2D 50-100 shots, 3D 100-200; a 2D cell sweep visits 9 cells, a 3D one 27)
+# shots in flight up to which every pair is tested without a look at the cells, and what a
+# candidate of the cells' sweep costs against a pair's box test in the every-pair loop: above
+# the first, each drift sweeps the cells where that cost times their candidates is less than
+# the pairs'. With the cost anywhere from 1 to 8 each scene ran as fast as the faster of the two
+# searches forced (kernel times, interleaved): the bench's clouds of 150-3000 shots in flight,
+# where the cells win up to 6x, and Table 1's jet in 2D and 3D, 10x denser on a wider nozzle,
+# 25-750 in flight, where every pair wins up to 1.8x (its shots cross the scene in a few steps,
+# so the cells, sized by the step's travel, hold most of them each)
 ALL_PAIRS_MAX = {2: 64, 3: 160}
+CELL_COST = 4.0
 # s beyond the last emission before a run is cut (status max_time): a slow shot bouncing at
 # C_r 0.9 far from the axis, where the wall jet is weak, takes about 3 s to settle and slide out
 DEFAULT_TIME_MARGIN = 10.0
@@ -138,8 +144,8 @@ def kernel_inputs(sc: Scene, nozzle: Nozzle, on: KernelSwitches) -> KernelInputs
     if on.drag:
         drag = K.Drag(sc.shot_diameter, sc.air_density, sc.air_viscosity,
                       inertia_factor(sc.density_ratio, sc.added_mass), sc.density_ratio)
-    contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT,
-                          ALL_PAIRS_MAX[sc.dimension]) if on.contacts else None
+    contacts = K.Contacts(sc.shot_restitution, MAX_CELLS_PER_SHOT, ALL_PAIRS_MAX[sc.dimension],
+                          CELL_COST) if on.contacts else None
     state = K.new_state(min(sc.shots, 1024))
     return KernelInputs(
         params=_params(sc, nozzle, flow_length),

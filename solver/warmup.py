@@ -54,8 +54,8 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
     times, ints, _ = k.queue
     return {
         "kick": (kin, tag, i, i, x, np.bool_(True), p, flow, drag, counters, sizes),
-        "schedule": (kin, tag, i, i, x, p, contacts, cells, k.queue, np.bool_(True), fast, i,
-                     grid, sizes),
+        "schedule": (kin, tag, i, i, x, p, contacts, cells, np.empty((6, 0)), k.queue,
+                     np.bool_(True), fast, i, grid, sizes),
         "release": (kin, tag, i, x, p, flow, drag, contacts, cells, fast, i, grid, (x, x, x),
                     counters, sizes, i),
         "to_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),

@@ -309,6 +309,7 @@ def test_a_shot_waits_at_the_exit_for_a_neighbour_a_collision_sends_back(monkeyp
     # only when A is d above C, at 0.25 d / v + (1.5 d + 0.25 d) / v = 2 d / v. Straight paths
     # (no drag, no gravity), so these are exact up to the roots' round-off.
     monkeypatch.setitem(simulation.ALL_PAIRS_MAX, 2, all_pairs_max)
+    monkeypatch.setattr(simulation, "CELL_COST", 0.0)  # (a cost of 0: the cells, always)
     v, z0 = 10.0, 0.05
     res = simulate({"injection": {"initial_states": [[0.0, z0, 0.0, -v],
                                                      [0.0, z0 - 1.5 * D, 0.0, v],
@@ -391,6 +392,7 @@ def test_testing_every_pair_and_the_cell_grid_find_the_same_collisions(monkeypat
     monkeypatch.setitem(simulation.ALL_PAIRS_MAX, dimension, 10**9)
     every_pair = simulate(scene)
     monkeypatch.setitem(simulation.ALL_PAIRS_MAX, dimension, 0)
+    monkeypatch.setattr(simulation, "CELL_COST", 0.0)  # the cells however full they are
     cells = simulate(scene)
     assert every_pair.metrics["shot_collisions"] > 150  # measured 2D 1105, 3D 178
     # a pair found from the other side is collided as (j, i): the same impulse up to round-off,
@@ -576,3 +578,39 @@ def test_the_warm_up_types_each_callee_as_the_kernel_calls_it():
     names = [name for share in warmup.SHARES for name in share]
     assert set(names) <= set(warmup.callee_arguments(scene)) and len(set(names)) == len(names)
     assert [warmup.compile_share(scene, k) for k in range(len(warmup.SHARES))] == [0, 0]
+
+
+def test_the_swept_box_filter_never_rejects_a_pair_that_meets():
+    """The contact search skips a pair whose swept boxes (kernel.sweep_box) are apart, before
+    its exact time of impact (kernel.pair_hit): on random pairs of mixed radii, at random times
+    within the drift, many of which meet within it, every pair that meets has boxes that touch,
+    and the filter rejects most of those that do not (it is what the search saves)."""
+    from solver import kernel as K
+
+    rng = np.random.default_rng(11)
+    h = 2e-3
+    kin = np.zeros((2, K.KIN_COLUMNS))
+    boxes = np.empty((6, 2))
+    met = rejected = 0
+    for _ in range(4000):
+        radii = rng.uniform(0.2e-3, 1.0e-3, 2)
+        kin[:, K.LOCAL_TIME] = rng.uniform(0.0, h, 2)
+        kin[:, K.VX:K.VZ + 1] = rng.normal(0.0, 30.0, (2, 3))
+        # j placed to pass i at a random time, up to 1.7 contact distances off its centre
+        when = rng.uniform(kin[:, K.LOCAL_TIME].max(), 1.2 * h)
+        off = rng.normal(0.0, 1.0, 3)
+        off *= radii.sum() * rng.uniform(0.3, 1.7) / np.linalg.norm(off)
+        kin[0, K.X:K.Z + 1] = 0.0
+        kin[1, K.X:K.Z + 1] = (kin[0, K.VX:K.VZ + 1] * (when - kin[0, K.LOCAL_TIME]) + off
+                               - kin[1, K.VX:K.VZ + 1] * (when - kin[1, K.LOCAL_TIME]))
+        for k in (0, 1):
+            K.sweep_box(kin, boxes, k, h, radii[k])
+        hit = K.pair_hit(*kin[0, K.X:K.Z + 1], *kin[0, K.VX:K.VZ + 1], kin[0, K.LOCAL_TIME],
+                         *kin[1, K.X:K.Z + 1], *kin[1, K.VX:K.VZ + 1], kin[1, K.LOCAL_TIME],
+                         radii.sum(), h)
+        apart = K.boxes_apart(boxes, tuple(boxes[:, 0]), 1)
+        if hit < h:
+            met += 1
+            assert not apart, (kin, radii)
+        rejected += apart
+    assert met > 1000 and rejected > 0.5 * (4000 - met)  # measured: 1573 met, 1636 of 2427
