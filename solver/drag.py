@@ -63,6 +63,8 @@ def relax_factor(rate: float, h: float) -> float:
     rate: unconditionally stable for stiff drag (tiny shots), and -> h as rate -> 0.
     """
     x = rate * h
-    if x < 2e-3:  # the series to x^4: truncation x^5/720 < 5e-17 relative, and no libm call
-        return h * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0)))))
+    if x < 1e-2:  # the series to x^6: truncation x^7/40320 < 3e-19 relative, and no libm call
+        # (a reference scene's full step is at x = 2.5e-3: expm1 was a tenth of a kick)
+        return h * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (
+            1.0 / 120.0 - x * (1.0 / 720.0 - x * (1.0 / 5040.0)))))))
     return -math.expm1(-x) / rate

@@ -186,18 +186,24 @@ def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter):
 
 
 @njit(inline="always")
-def kicked(x, y, z, vx, vy, vz, h, p, flow, drag, diameter):
-    """(velocity after a kick of h at the fixed position (x, y, z), Re at its start): drag,
-    gravity, added mass, by the exponential update of drag.relax_factor (stable however stiff
-    the drag)."""
+def substep_kicked(x, y, z, vx, vy, vz, h, p, flow, drag, diameter):
+    """(velocity after a substep's kick of h at the fixed position (x, y, z), Re at its start):
+    drag, gravity, added mass, by the exponential update of drag.relax_factor (stable however
+    stiff the drag), at the rate of the substep's first velocity. The velocity changes by a
+    thousandth of the slip within a substep, so the rate at the substep's midpoint velocity,
+    a second drag law per kick, moved the impact metrics by at most 3e-7 relative (the
+    reference scenes and Table 2's worst corner, collisions off), a thousandth of the default
+    tolerance, and `peen-doe verify convergence`'s worst corners not at all (0.58 and 0.521 of
+    it): the air's change along the path, which the substeps are for, is in the positions."""
     wx, wy, wz, rate, reynolds = slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter)
-    return kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter)
+    return kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter, False)
 
 
 @njit(inline="always")
-def kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter):
-    """kicked's update, from the slip w and drag rate at the kick's point."""
-    if drag is not None and p.order == 2:  # the rate at the midpoint: second order
+def kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter, midpoint=True):
+    """The kick's update, from the slip w and drag rate at the kick's point; kdk's takes the
+    rate at the kick's midpoint velocity (second order), unless midpoint is False."""
+    if drag is not None and p.order == 2 and midpoint:  # the rate at the midpoint
         phi = relax_factor(rate, 0.5 * h)
         mx = wx - (wx * rate + p.gx) * phi
         my = wy - (wy * rate + p.gy) * phi
@@ -323,10 +329,10 @@ def path_velocity(kin, k, t, h, m, p, flow, drag, counters, sizes):
     max_reynolds = counters[M.MAX_REYNOLDS]
     for q in range(m):
         back = t - sync - (q + 0.5) * piece  # the substep's midpoint, this long before t
-        vx, vy, vz, reynolds = kicked(kin[k, X] - kin[k, VX] * back,
-                                      kin[k, Y] - kin[k, VY] * back,
-                                      kin[k, Z] - kin[k, VZ] * back, vx, vy, vz, piece, p,
-                                      flow, drag, diameter)
+        vx, vy, vz, reynolds = substep_kicked(kin[k, X] - kin[k, VX] * back,
+                                              kin[k, Y] - kin[k, VY] * back,
+                                              kin[k, Z] - kin[k, VZ] * back, vx, vy, vz,
+                                              piece, p, flow, drag, diameter)
         max_reynolds = max(max_reynolds, reynolds)
     counters[M.MAX_REYNOLDS] = max_reynolds
     return vx, vy, vz

@@ -87,7 +87,7 @@ def test_drag_law_regimes_and_switch_points():
 
 
 def test_relax_factor_series_matches_the_exact_weight():
-    # below rate h = 2e-3 a series replaces expm1: both sides of the switch agree with
+    # below rate h = 1e-2 a series replaces expm1: both sides of the switch agree with
     # numpy's expm1 (accurate to an ulp) to round-off
     rate = 3.0
     for x in np.geomspace(1e-12, 1.0, 200):
