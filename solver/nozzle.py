@@ -90,8 +90,9 @@ class Nozzle:
         else:
             rho = np.sqrt(u)  # uniform over the disk's area
             phi = 2.0 * np.pi * self._stream("azimuth").random(count)
-            radial = np.stack([np.cos(phi), np.sin(phi)], axis=1)
-            tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+            cos_phi, sin_phi = np.cos(phi), np.sin(phi)  # (numpy's cos and sin: 20 us each)
+            radial = np.stack([cos_phi, sin_phi], axis=1)
+            tangent = np.stack([-sin_phi, cos_phi], axis=1)
         spread = np.abs(rho)
         speed = self.centreline_velocity * np.exp(-rho**2 / self.k)
         if s.speed_jitter:  # (0: the stream is not drawn; no other stream depends on it)
