@@ -391,6 +391,15 @@ def boxes_apart(boxes, box, j):
 
 
 @njit(inline="always")
+def off_box(boxes, j, spot):
+    """Whether the sphere spot = (x, y, z, radius) lies clear of shot j's swept box: then
+    shot j cannot touch it within the rest of the drift."""
+    x, y, z, radius = spot
+    return max(boxes[0, j] - x, x - boxes[1, j], boxes[2, j] - y, y - boxes[3, j],
+               boxes[4, j] - z, z - boxes[5, j]) > radius
+
+
+@njit(inline="always")
 def beyond_edge(x, y, p):
     """Whether (x, y) lies beyond the plate's edge: a shot there has left the scene, and one
     reaching z = d/2 there passes the plate instead of hitting it."""
@@ -619,7 +628,7 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
 
 
 @njit
-def release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast, grid, centre,
+def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid, centre,
             counters, sizes, leaving):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
@@ -665,7 +674,10 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast, grid, 
             continue
         due = exit_time(kin, tag, i)
         if contacts is not None:
-            count = 0  # bulk shots within reach, and fast ones (listed or in the cells)
+            count = 0  # bulk shots within reach, and fast ones (listed or in the cells), but
+            # no shot in flight whose swept box keeps clear of the spot (a held one is looked
+            # at whatever its box: it has none, and it may leave onto the spot)
+            spot = (kin[i, X], kin[i, Y], kin[i, Z], radius_of(p, sizes, i))
             cx, cy, cz = cell_coords(cell_of[i], dims)
             x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
             for ax in range(x0, x1):
@@ -675,12 +687,14 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast, grid, 
                         close = abs(ax - cx) <= bx and abs(ay - cy) <= by and abs(az - cz) <= bz
                         for k in range(start[cell], start[cell + 1]):
                             j = order[k]
-                            if j != i and (fast_in_cells if tag[j, FAST] else close):
+                            if (j != i and (fast_in_cells if tag[j, FAST] else close)
+                                    and not (tag[j, HELD] == 0 and off_box(boxes, j, spot))):
                                 near[count] = j
                                 count += 1
             for q in range(0 if fast_in_cells else n_fast):
-                if fast[q] != i:
-                    near[count] = fast[q]
+                j = fast[q]
+                if j != i and not (tag[j, HELD] == 0 and off_box(boxes, j, spot)):
+                    near[count] = j
                     count += 1
             moved = True
             while moved and due < h:  # until no neighbour covers the spot at the due time
@@ -865,15 +879,18 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             side_x, side_y, side_z = np.inf, np.inf, np.inf
             cells = build_cells(kin, n, side_x, side_y, side_z, 64)
         grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
-        if start_time == 0.0 and not released:
-            left = release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast, grid,
-                           (cx, cy, cz), counters, sizes, np.int64(-1))
-            log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
-            released = True
-        queue = (times, ints, size)
         if contacts is not None:
             for i in range(n):
                 sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+        if start_time == 0.0 and not released:
+            left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
+                           grid, (cx, cy, cz), counters, sizes, np.int64(-1))
+            log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
+            released = True
+            if contacts is not None:  # the shots that left have their paths now
+                for i in left:
+                    sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+        queue = (times, ints, size)
         schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, queue, np.bool_(True),
                  fast, n_fast, grid, sizes)
         if size[1]:  # the queue overflowed: grow it and schedule again
@@ -895,8 +912,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 break
             advance(kin, i, t)
             if j == RELEASE:
-                left = release(kin, tag, n, h, p, flow, drag, contacts, cells, fast, n_fast,
-                               grid, (cx, cy, cz), counters, sizes, i)
+                left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast,
+                               n_fast, grid, (cx, cy, cz), counters, sizes, i)
                 log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
                 to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
