@@ -8,6 +8,7 @@ mapping before any work starts and returns a frozen :class:`Scene`.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import warnings
 from collections.abc import Mapping
@@ -241,8 +242,10 @@ def _copied(value: Any) -> Any:
     """A deep copy of a scene value: lists, mappings and arrays (distributions, states) are
     copied; the scalars that are most of a scene are immutable already (a deepcopy of each
     cost a study's scene checks a third of their time)."""
-    return value if value is None or isinstance(value, bool | int | float | str) else (
-        copy.deepcopy(value))
+    return value if type(value) in _IMMUTABLE else copy.deepcopy(value)
+
+
+_IMMUTABLE = frozenset((type(None), bool, int, float, str))  # (exact types: one set lookup)
 
 
 def with_paths(scene: Mapping, assignments: Mapping[str, Any]) -> dict:
@@ -508,11 +511,36 @@ def _validated(given_tree: Mapping) -> Scene:
     for path in given:
         if path not in SCHEMA:
             raise SceneError(f"unknown scene key {path!r}{unknown_key_hint(path)}")
-    values = {path: _check_value(path, given.get(path, f.default), f) for path, f in SCHEMA.items()}
+    default_values, default_source = _checked_defaults()
+    values = dict(default_values)
+    source = {key: dict(part) if type(part) is dict else part
+              for key, part in default_source.items()}
+    for path in SCHEMA:  # in the schema's order: a scene's first error is the same every time
+        if path in given:
+            values[path] = _check_value(path, given[path], SCHEMA[path])
+            *parents, leaf = _PARTS[path]
+            tree = source
+            for key in parents:
+                tree = tree[key]
+            tree[leaf] = _copied(values[path])
+    return _build(values, source)
+
+
+_PARTS = {path: tuple(path.split(".")) for path in SCHEMA}  # (section, key) of each path
+
+
+@functools.cache
+def _checked_defaults() -> tuple[dict[str, Any], dict]:
+    """(path -> value, the nested source mapping) of the schema's defaults, checked once: most
+    of a scene's values are defaults, and checking them again was half of a load_scene. Every
+    default is an immutable scalar, and no path is deeper than a section, so a copy of each
+    section is a deep copy of the source."""
+    values = {path: _check_value(path, field.default, field) for path, field in SCHEMA.items()}
+    assert all(type(value) in _IMMUTABLE for value in values.values())
     source: dict = {}
     for path, value in values.items():
-        _set(source, path, _copied(value))
-    return _build(values, source)
+        _set(source, path, value)
+    return values, source
 
 
 def _build(v: dict[str, Any], source: dict) -> Scene:
