@@ -82,17 +82,16 @@ class Nozzle:
             return np.zeros(count), states
         times = np.arange(first, first + count) / self.rate
         radius = s.nozzle_radius
+        # on 1D arrays, one per component (a shot's radial and tangent unit vectors (rx, ry),
+        # (-ry, rx)): numpy's fixed cost per call is most of the time on a few hundred shots
         u = self._stream("position").random(count)
         if s.dimension == 2:
             rho = 2.0 * u - 1.0  # signed exit position / R, uniform on the segment
-            radial = np.stack([np.sign(rho), np.zeros(count)], axis=1)
-            tangent = np.stack([np.zeros(count), np.ones(count)], axis=1)
+            rx, ry = np.sign(rho), np.zeros(count)
         else:
             rho = np.sqrt(u)  # uniform over the disk's area
             phi = 2.0 * np.pi * self._stream("azimuth").random(count)
-            cos_phi, sin_phi = np.cos(phi), np.sin(phi)  # (numpy's cos and sin: 20 us each)
-            radial = np.stack([cos_phi, sin_phi], axis=1)
-            tangent = np.stack([-sin_phi, cos_phi], axis=1)
+            rx, ry = np.cos(phi), np.sin(phi)
         spread = np.abs(rho)
         speed = self.centreline_velocity * np.exp(-rho**2 / self.k)
         if s.speed_jitter:  # (0: the stream is not drawn; no other stream depends on it)
@@ -104,26 +103,28 @@ class Nozzle:
         # drawn in pairs, one kept: the stream stays as it was, and so do the 2D shots
         normal = self._stream("angle").standard_normal((count, 2))[:, 0]
         if s.dimension == 2:
-            random_tilt = normal[:, None] * radial
+            random_x, random_y = normal * rx, normal * ry
         else:
             psi = 2.0 * np.pi * self._stream("tilt_azimuth").random(count)
-            random_tilt = np.abs(normal)[:, None] * (np.cos(psi)[:, None] * radial
-                                                     + np.sin(psi)[:, None] * tangent)
-        tilt = (s.divergence_edge * spread)[:, None] * radial
-        tilt += (s.spread_edge * spread)[:, None] * random_tilt
-        theta = np.hypot(tilt[:, 0], tilt[:, 1])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            direction = np.where(theta[:, None] > 0, tilt / theta[:, None], 0.0)
+            cos_psi, sin_psi = np.cos(psi), np.sin(psi)
+            size = np.abs(normal)
+            random_x = size * (cos_psi * rx + sin_psi * -ry)
+            random_y = size * (cos_psi * ry + sin_psi * rx)
+        mean_tilt, random_tilt = s.divergence_edge * spread, s.spread_edge * spread
+        tilt_x = mean_tilt * rx + random_tilt * random_x
+        tilt_y = mean_tilt * ry + random_tilt * random_y
+        theta = np.hypot(tilt_x, tilt_y)
+        tilted = theta > 0
         lateral = speed * np.sin(theta)
         states = np.empty((count, 7 if s.sized else 6))
         if s.sized:  # each shot's class, by number: the classes' mass shares are their fractions
             states[:, 6] = self._stream("size").choice(len(s.diameters), size=count,
                                                        p=s.number_fractions)
-        states[:, 0] = rho * radius if s.dimension == 2 else rho * radius * radial[:, 0]
-        states[:, 1] = 0.0 if s.dimension == 2 else rho * radius * radial[:, 1]
+        states[:, 0] = rho * radius if s.dimension == 2 else rho * radius * rx
+        states[:, 1] = 0.0 if s.dimension == 2 else rho * radius * ry
         states[:, 2] = s.standoff
-        states[:, 3] = lateral * direction[:, 0]
-        states[:, 4] = lateral * direction[:, 1]
+        states[:, 3] = lateral * np.divide(tilt_x, theta, out=np.zeros(count), where=tilted)
+        states[:, 4] = lateral * np.divide(tilt_y, theta, out=np.zeros(count), where=tilted)
         states[:, 5] = -speed * np.cos(theta)
         return times, states
 
