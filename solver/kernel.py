@@ -448,10 +448,10 @@ def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, con
 
 
 @njit(inline="always")
-def queue_pair(kin, tag, i, j, ti0, contact, sizes, h, times, ints, size):
-    """Queue the contact of shots i and j (i at its position at drift time ti0), if they meet
-    within the drift."""
-    hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY], kin[i, VZ], ti0,
+def queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size):
+    """Queue the contact of shots i and j, if they meet within the drift."""
+    hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY], kin[i, VZ],
+                   kin[i, LOCAL_TIME],
                    kin[j, X], kin[j, Y], kin[j, Z], kin[j, VX], kin[j, VY], kin[j, VZ],
                    kin[j, LOCAL_TIME], contact_of(contact, sizes, i, j), h)
     if hit < h:
@@ -473,13 +473,13 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_o
     times, ints, size = queue
     span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bulk_x, bulk_y, bulk_z = grid
     contact = 2.0 * p.radius
-    sweep = later_only and side_x == np.inf  # the every-pair search's first pass: in the
-    # order of the boxes' x_lo (drift sorts the one cell by it), each shot meets its partners
-    # in that order up to the first whose box starts beyond its own, and no further
+    # the every-pair search's first pass: in the order of the boxes' x_lo (drift sorts the one
+    # cell by it), each shot meets its partners in that order up to the first whose box starts
+    # beyond its own, and no further
+    sweep = contacts is not None and later_only and side_x == np.inf
     for place in range(first, last):
         i = order[place] if sweep else place
         ti0 = kin[i, LOCAL_TIME]
-        box = (boxes[0, i], boxes[1, i], boxes[2, i], boxes[3, i], boxes[4, i], boxes[5, i])
         if ti0 >= h:  # waiting at the nozzle through this step: no events, but its leaving
             if tag[i, HELD] == LEAVING:
                 push(times, ints, size, kin[i, SYNC], i, RELEASE, tag[i, VERSION], 0)
@@ -490,20 +490,23 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_o
             push(times, ints, size, ti0 + s_plate, i, -1, tag[i, VERSION], 0)
         if contacts is None:
             continue
+        box = (boxes[0, i], boxes[1, i], boxes[2, i], boxes[3, i], boxes[4, i], boxes[5, i])
         if sweep:  # all pairs (few shots in flight), each once at the start
             for later in range(place + 1, order.size):
                 j = order[later]
                 if boxes[0, j] > box[1]:
                     break  # its box starts beyond i's on x, and so do all after it
-                if not boxes_apart(boxes, box, j) and kin[j, LOCAL_TIME] < h:
-                    queue_pair(kin, tag, i, j, ti0, contact, sizes, h, times, ints, size)
+                if not boxes_apart(boxes, box, j) and kin[j, LOCAL_TIME] < h:  # (the lower
+                    # row as i, as a sweep in the rows' order books a pair: the same i and j)
+                    queue_pair(kin, tag, min(i, j), max(i, j), contact, sizes, h, times, ints,
+                               size)
             continue
         if side_x == np.inf:  # all pairs, after a contact: its own loop, like the fast list's
             # below (one loop for both, choosing its candidates per pair, ran the 2D kernel
             # 2 % and the 3D one 4 % slower)
             for j in range(order.size):
                 if not (boxes_apart(boxes, box, j) or j == i or kin[j, LOCAL_TIME] >= h):
-                    queue_pair(kin, tag, i, j, ti0, contact, sizes, h, times, ints, size)
+                    queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size)
             continue
         i_fast = tag[i, FAST]
         mx, my, mz = 1, 1, 1  # how many cells around the search looks, per axis
@@ -523,7 +526,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_o
                 for q in range(n_fast):
                     j = fast[q]
                     if not (boxes_apart(boxes, box, j) or j == i or kin[j, LOCAL_TIME] >= h):
-                        queue_pair(kin, tag, i, j, ti0, contact, sizes, h, times, ints, size)
+                        queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size)
         cx, cy, cz = cell_coords(cell_of[i], dims)
         x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
         for ax in range(x0, x1):
@@ -540,8 +543,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_o
                         if later_only and j < i and tag[j, FAST] == i_fast:
                             continue  # queued from j's side
                         if not boxes_apart(boxes, box, j):
-                            queue_pair(kin, tag, i, j, ti0, contact, sizes, h, times, ints,
-                                       size)
+                            queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size)
 
 
 @njit
