@@ -38,9 +38,11 @@ def drag_rate(slip_speed: float, diameter: float, air_density: float, air_viscos
 
     C_d |w| = C_d Re mu / (rho_f d) stays finite as the slip speed |w| goes to zero.
     """
-    reynolds = air_density * slip_speed * diameter / air_viscosity
-    cd_speed = drag_times_reynolds(reynolds) * air_viscosity / (air_density * diameter)
-    return inertia_factor * 0.75 * density_ratio / diameter * cd_speed
+    # grouped so that the scene's constants divide once, outside the kernel's loops: one
+    # division per call is left on the chain a kick waits for (there were three)
+    reynolds = slip_speed * diameter * (air_density / air_viscosity)
+    return drag_times_reynolds(reynolds) * (
+        inertia_factor * 0.75 * density_ratio * air_viscosity / air_density) / (diameter * diameter)
 
 
 def inertia_factor(density_ratio: float, added_mass: bool) -> float:

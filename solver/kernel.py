@@ -180,7 +180,7 @@ def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter):
     wy = fy - vy
     wz = fz - vz
     slip = math.sqrt(wx * wx + wy * wy + wz * wz)
-    reynolds = drag.air_density * slip * diameter / drag.air_viscosity
+    reynolds = slip * diameter * (drag.air_density / drag.air_viscosity)  # (as drag_rate's)
     return wx, wy, wz, drag_rate(slip, diameter, drag.air_density, drag.air_viscosity,
                                  drag.inertia_factor, drag.density_ratio), reynolds
 
