@@ -636,8 +636,7 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
 
 
 @njit
-def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid, centre,
-            counters, sizes, leaving):
+def release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes, leaving):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -653,27 +652,32 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
     the paths as they are then, and lets it leave, or makes it wait on. (leaving = -1: the
     drift's start, every waiting shot.)
 
+    The shots that may cover a spot are the held ones (at their own spots, or leaving onto
+    them) and those in flight whose swept box (kernel.sweep_box, current for every shot) comes
+    within a shot's radius of it: first those near any waiting spot, then each spot's own.
+
     Returns the shots it looked at: those of them not HELD any more have left (drift logs
     their paths' first rows: the function is the same with and without the log).
     """
     waiting = waiting_in_order(tag, n) if leaving < 0 else np.full(1, leaving)
     if waiting.size == 0:  # most steps
         return waiting
-    cell_of, order, start, dims = cells
-    span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bulk_x, bulk_y, bulk_z = grid
-    c_x, c_y, c_z = centre
     contact = 2.0 * p.radius
-    near = np.empty(n + n_fast, np.int64)  # the shots that may cover a waiting shot's spot
-    # a waiting shot stands still, so a shot reaches its spot at up to |c| + its bound: the
-    # cells a bulk shot may come from, and a fast one
-    bx = reach_cells(abs(c_x), bulk_x, span, side_x, p.radius)
-    by = reach_cells(abs(c_y), bulk_y, span, side_y, p.radius)
-    bz = reach_cells(abs(c_z), bulk_z, span, side_z, p.radius)
-    fx = reach_cells(abs(c_x), fast_x, span, side_x, p.radius)
-    fy = reach_cells(abs(c_y), fast_y, span, side_y, p.radius)
-    fz = reach_cells(abs(c_z), fast_z, span, side_z, p.radius)
-    fast_in_cells = n_fast > (2 * fx + 1) * (2 * fy + 1) * (2 * fz + 1)
-    mx, my, mz = (max(bx, fx), max(by, fy), max(bz, fz)) if fast_in_cells else (bx, by, bz)
+    nearby = np.empty(n if contacts is not None else 0, np.int64)
+    near = np.empty(n if contacts is not None else 0, np.int64)
+    count_nearby = 0
+    if contacts is not None:
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        for i in waiting:
+            for c in range(3):
+                lo[c] = min(lo[c], kin[i, X + c] - p.radius)
+                hi[c] = max(hi[c], kin[i, X + c] + p.radius)
+        spots = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+        for j in range(n):
+            if tag[j, HELD] or not boxes_apart(boxes, spots, j):
+                nearby[count_nearby] = j
+                count_nearby += 1
     blocked = False
     for i in waiting:
         if blocked:  # an earlier shot waits past this step: so does this one
@@ -682,26 +686,11 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
             continue
         due = exit_time(kin, tag, i)
         if contacts is not None:
-            count = 0  # bulk shots within reach, and fast ones (listed or in the cells), but
-            # no shot in flight whose swept box keeps clear of the spot (a held one is looked
-            # at whatever its box: it has none, and it may leave onto the spot)
+            count = 0
             spot = (kin[i, X], kin[i, Y], kin[i, Z], radius_of(p, sizes, i))
-            cx, cy, cz = cell_coords(cell_of[i], dims)
-            x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
-            for ax in range(x0, x1):
-                for ay in range(y0, y1):
-                    for az in range(z0, z1):
-                        cell = (ax * dims[1] + ay) * dims[2] + az
-                        close = abs(ax - cx) <= bx and abs(ay - cy) <= by and abs(az - cz) <= bz
-                        for k in range(start[cell], start[cell + 1]):
-                            j = order[k]
-                            if (j != i and (fast_in_cells if tag[j, FAST] else close)
-                                    and not (tag[j, HELD] == 0 and off_box(boxes, j, spot))):
-                                near[count] = j
-                                count += 1
-            for q in range(0 if fast_in_cells else n_fast):
-                j = fast[q]
-                if j != i and not (tag[j, HELD] == 0 and off_box(boxes, j, spot)):
+            for q in range(count_nearby):
+                j = nearby[q]
+                if j != i and (tag[j, HELD] or not off_box(boxes, j, spot)):
                     near[count] = j
                     count += 1
             moved = True
@@ -751,6 +740,8 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
         if contacts is not None and due > 0.0:  # contacts before due may cover its spot
             tag[i, HELD] = LEAVING
             kin[i, LOCAL_TIME] = h  # (schedule queues its RELEASE at due)
+        elif contacts is not None:  # in flight from the drift's start: the later spots' searches
+            sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))  # see it by its box
     return waiting
 
 
@@ -891,13 +882,10 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             for i in range(n):
                 sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
         if start_time == 0.0 and not released:
-            left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
-                           grid, (cx, cy, cz), counters, sizes, np.int64(-1))
+            left = release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes,
+                           np.int64(-1))
             log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             released = True
-            if contacts is not None:  # the shots that left have their paths now
-                for i in left:
-                    sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
         queue = (times, ints, size)
         if all_pairs:  # the one cell in the order of the boxes' x_lo, for schedule's first pass
             cells = (cells[0], stable_argsort(boxes[0]), cells[2], cells[3])
@@ -922,8 +910,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 break
             advance(kin, i, t)
             if j == RELEASE:
-                left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast,
-                               n_fast, grid, (cx, cy, cz), counters, sizes, i)
+                left = release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes, i)
                 log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
                 to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
