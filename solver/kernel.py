@@ -636,7 +636,8 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
 
 
 @njit
-def release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes, leaving):
+def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid, centre,
+            counters, sizes, leaving):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -654,7 +655,9 @@ def release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes, lea
 
     The shots that may cover a spot are the held ones (at their own spots, or leaving onto
     them) and those in flight whose swept box (kernel.sweep_box, current for every shot) comes
-    within a shot's radius of it: first those near any waiting spot, then each spot's own.
+    within a shot's radius of it: in the every-pair search, first those near any waiting spot
+    (few: the spots are at the nozzle), then each spot's own; in the cells', those of the cells
+    a shot could reach the spot from (many spots, all over a scene of injected shots).
 
     Returns the shots it looked at: those of them not HELD any more have left (drift logs
     their paths' first rows: the function is the same with and without the log).
@@ -662,11 +665,25 @@ def release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes, lea
     waiting = waiting_in_order(tag, n) if leaving < 0 else np.full(1, leaving)
     if waiting.size == 0:  # most steps
         return waiting
+    cell_of, order, start, dims = cells
+    span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bulk_x, bulk_y, bulk_z = grid
+    c_x, c_y, c_z = centre
     contact = 2.0 * p.radius
-    nearby = np.empty(n if contacts is not None else 0, np.int64)
-    near = np.empty(n if contacts is not None else 0, np.int64)
+    every_pair = side_x == np.inf
+    nearby = np.empty(n if contacts is not None and every_pair else 0, np.int64)
+    near = np.empty(n + n_fast if contacts is not None else 0, np.int64)
     count_nearby = 0
-    if contacts is not None:
+    # a waiting shot stands still, so a shot reaches its spot at up to |c| + its bound: the
+    # cells a bulk shot may come from, and a fast one
+    bx = reach_cells(abs(c_x), bulk_x, span, side_x, p.radius)
+    by = reach_cells(abs(c_y), bulk_y, span, side_y, p.radius)
+    bz = reach_cells(abs(c_z), bulk_z, span, side_z, p.radius)
+    fx = reach_cells(abs(c_x), fast_x, span, side_x, p.radius)
+    fy = reach_cells(abs(c_y), fast_y, span, side_y, p.radius)
+    fz = reach_cells(abs(c_z), fast_z, span, side_z, p.radius)
+    fast_in_cells = n_fast > (2 * fx + 1) * (2 * fy + 1) * (2 * fz + 1)
+    mx, my, mz = (max(bx, fx), max(by, fy), max(bz, fz)) if fast_in_cells else (bx, by, bz)
+    if contacts is not None and every_pair:
         lo = np.full(3, np.inf)
         hi = np.full(3, -np.inf)
         for i in waiting:
@@ -688,11 +705,31 @@ def release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes, lea
         if contacts is not None:
             count = 0
             spot = (kin[i, X], kin[i, Y], kin[i, Z], radius_of(p, sizes, i))
-            for q in range(count_nearby):
+            for q in range(count_nearby):  # (every pair)
                 j = nearby[q]
                 if j != i and (tag[j, HELD] or not off_box(boxes, j, spot)):
                     near[count] = j
                     count += 1
+            if not every_pair:  # bulk shots within reach, fast ones (listed or in the cells)
+                cx, cy, cz = cell_coords(cell_of[i], dims)
+                x0, x1, y0, y1, z0, z1 = neighbour_cells(cell_of[i], dims, mx, my, mz)
+                for ax in range(x0, x1):
+                    for ay in range(y0, y1):
+                        for az in range(z0, z1):
+                            cell = (ax * dims[1] + ay) * dims[2] + az
+                            close = (abs(ax - cx) <= bx and abs(ay - cy) <= by
+                                     and abs(az - cz) <= bz)
+                            for k in range(start[cell], start[cell + 1]):
+                                j = order[k]
+                                if (j != i and (fast_in_cells if tag[j, FAST] else close)
+                                        and (tag[j, HELD] or not off_box(boxes, j, spot))):
+                                    near[count] = j
+                                    count += 1
+                for q in range(0 if fast_in_cells else n_fast):
+                    j = fast[q]
+                    if j != i and (tag[j, HELD] or not off_box(boxes, j, spot)):
+                        near[count] = j
+                        count += 1
             moved = True
             while moved and due < h:  # until no neighbour covers the spot at the due time
                 moved = False
@@ -882,8 +919,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             for i in range(n):
                 sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
         if start_time == 0.0 and not released:
-            left = release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes,
-                           np.int64(-1))
+            left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
+                           grid, (cx, cy, cz), counters, sizes, np.int64(-1))
             log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
@@ -910,7 +947,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 break
             advance(kin, i, t)
             if j == RELEASE:
-                left = release(kin, tag, n, h, p, flow, drag, contacts, boxes, counters, sizes, i)
+                left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast,
+                               n_fast, grid, (cx, cy, cz), counters, sizes, i)
                 log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
                 to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
