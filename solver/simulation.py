@@ -37,9 +37,11 @@ MAX_CELLS_PER_SHOT = 8
 # the first, each drift sweeps the cells where that cost times their candidates is less than
 # the pairs'. With the cost anywhere from 1 to 8 each scene ran as fast as the faster of the two
 # searches forced (kernel times, interleaved): the bench's clouds of 150-3000 shots in flight,
-# where the cells win up to 6x, and Table 1's jet in 2D and 3D, 10x denser on a wider nozzle,
-# 25-750 in flight, where every pair wins up to 1.8x (its shots cross the scene in a few steps,
-# so the cells, sized by the step's travel, hold most of them each)
+# where the cells won up to 6x, and Table 1's jet in 2D and 3D, 10x denser on a wider nozzle,
+# 25-750 in flight, where every pair won up to 1.8x (its shots cross the scene in a few steps,
+# so the cells, sized by the step's travel, hold most of them each). Measured before the every-
+# pair search's sort and sweep, which made it up to 1.8x faster than the cells on the clouds of
+# 300-3000 too; the cost, not calibrated again, still takes the cells there (at 1e4, rightly)
 ALL_PAIRS_MAX = {2: 64, 3: 160}
 CELL_COST = 4.0
 # s beyond the last emission before a run is cut (status max_time): a slow shot bouncing at
