@@ -518,15 +518,8 @@ def _validated(given_tree: Mapping) -> Scene:
     for path in SCHEMA:  # in the schema's order: a scene's first error is the same every time
         if path in given:
             values[path] = _check_value(path, given[path], SCHEMA[path])
-            *parents, leaf = _PARTS[path]
-            tree = source
-            for key in parents:
-                tree = tree[key]
-            tree[leaf] = _copied(values[path])
+            _set(source, path, _copied(values[path]))
     return _build(values, source)
-
-
-_PARTS = {path: tuple(path.split(".")) for path in SCHEMA}  # (section, key) of each path
 
 
 @functools.cache
