@@ -393,10 +393,10 @@ def boxes_apart(boxes, box, j):
 @njit(inline="always")
 def off_box(boxes, j, spot):
     """Whether the sphere spot = (x, y, z, radius) lies clear of shot j's swept box: then
-    shot j cannot touch it within the rest of the drift."""
+    shot j cannot touch it within the rest of the drift (the sphere's box and j's are apart)."""
     x, y, z, radius = spot
-    return max(boxes[0, j] - x, x - boxes[1, j], boxes[2, j] - y, y - boxes[3, j],
-               boxes[4, j] - z, z - boxes[5, j]) > radius
+    return boxes_apart(boxes, (x - radius, x + radius, y - radius, y + radius, z - radius,
+                               z + radius), j)
 
 
 @njit(inline="always")
