@@ -906,14 +906,13 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             # testing every pair's boxes is cheaper than sweeping them
             all_pairs = (contacts.cell_cost * cell_candidates(cells[2], cells[3])
                          > 0.5 * n * n)
-        if all_pairs:  # one cell holds every shot, and no bounds are kept
+        if all_pairs:  # every pair's boxes are compared, and no bounds are kept
             for i in range(n):
                 tag[i, FAST] = 0
             n_fast = np.int64(0)
             cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
             side_x, side_y, side_z = np.inf, np.inf, np.inf
-            cells = build_cells(kin, n, side_x, side_y, side_z, 64)
         grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
         if contacts is not None:
             for i in range(n):
@@ -924,8 +923,10 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
-        if all_pairs:  # the one cell in the order of the boxes' x_lo, for schedule's first pass
-            cells = (cells[0], stable_argsort(boxes[0]), cells[2], cells[3])
+        if all_pairs:  # one cell holding every shot, in the order of the boxes' x_lo, for
+            # schedule's first pass (release, before it, looks at the boxes, not the cells)
+            cells = (np.zeros(n, np.int64), stable_argsort(boxes[0]), np.array([0, n]),
+                     np.ones(3, np.int64))
         schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, queue, np.bool_(True),
                  fast, n_fast, grid, sizes)
         if size[1]:  # the queue overflowed: grow it and schedule again
