@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from solver.jit import njit
+from solver.jit import njit, njit_borrowing
 
 NO_HIT = np.inf
 TOUCH_SPEED = 1e-9  # m/s: normal approach below it, at contact, is round-off
@@ -50,7 +50,7 @@ def plate_time_of_impact(z: float, vz: float, radius: float) -> float:
     return gap / -vz
 
 
-@njit
+@njit_borrowing
 def collide(rows: np.ndarray, i: int, j: int, nx: float, ny: float, nz: float,
             mass_i: float, mass_j: float, restitution: float, vx: int = 0) -> None:
     """Normal impulse between smooth spheres i and j; n is the unit line of centres i -> j.

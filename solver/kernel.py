@@ -37,7 +37,7 @@ from solver.contacts import (
 )
 from solver.drag import drag_rate, relax_factor
 from solver.flow import interpolate
-from solver.jit import njit
+from solver.jit import njit, njit_borrowing
 from solver.queue import grow, pop, push
 
 # kernel return codes
@@ -216,7 +216,7 @@ def kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter, midp
             vz + (wz * rate + p.gz) * phi, reynolds)
 
 
-@njit
+@njit_borrowing
 def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
     """Kick shots first..last-1 at their positions, by h; or, at the end of a step, by what the
     step still owes each shot and the next step's first (half) kick.
@@ -264,7 +264,7 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
     counters[M.MAX_REYNOLDS] = max_reynolds
 
 
-@njit
+@njit_borrowing
 def to_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes):
     """Drift velocity -> instantaneous velocity of shot k at drift time t (it is there).
 
@@ -315,7 +315,7 @@ def substeps(dax, day, daz, lived, path_error):
     return min(MAX_SUBSTEPS, int(math.sqrt(change / path_error)) + 1)
 
 
-@njit
+@njit_borrowing
 def path_velocity(kin, k, t, h, m, p, flow, drag, counters, sizes):
     """The instantaneous velocity of shot k (at its position at drift time t), integrated from
     its sync point to t by m exponential kicks, each at its substep's midpoint on the straight
@@ -338,7 +338,7 @@ def path_velocity(kin, k, t, h, m, p, flow, drag, counters, sizes):
     return vx, vy, vz
 
 
-@njit
+@njit_borrowing
 def from_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes):
     """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
     the kick of the remaining time at the contact point, so a contact costs no order."""
@@ -458,7 +458,7 @@ def queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size):
         push(times, ints, size, hit, i, j, tag[i, VERSION], tag[j, VERSION])
 
 
-@njit
+@njit_borrowing
 def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_only, fast,
              n_fast, grid, sizes):
     """Queue the next plate contact of shots first..last-1, and their contacts with other shots,
@@ -546,7 +546,7 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_o
                             queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size)
 
 
-@njit
+@njit_borrowing
 def plate_impact(kin, tag, i, p, counters, hist, ranges, sizes):
     """Shot i reaches the plate: restitution, or rest below the rebound speed. Returns what an
     impact log keeps: whether it was an impact (a touch is not), the normal velocity just
@@ -579,7 +579,7 @@ def plate_impact(kin, tag, i, p, counters, hist, ranges, sizes):
     return True, vz, incident, absorbed, first, rests
 
 
-@njit
+@njit_borrowing
 def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist, ranges, sizes):
     """Shots i and j touch at drift time t (both are there): a collision, or a sustained contact.
 
@@ -635,9 +635,9 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
     return bounce, before, after
 
 
-@njit
+@njit_borrowing
 def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid, centre,
-            counters, sizes, leaving):
+            counters, sizes, waiting, scratch):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -650,8 +650,8 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
     The clear spot is foreseen at the drift's start from straight paths, which a contact before
     the due time may bend back onto it: a shot due within the drift is LEAVING, out of every
     search until its queued RELEASE event, at which release(..., leaving=i) looks again with
-    the paths as they are then, and lets it leave, or makes it wait on. (leaving = -1: the
-    drift's start, every waiting shot.)
+    the paths as they are then, and lets it leave, or makes it wait on. waiting: the rows to
+    try, in emission order (the drift's start: every waiting shot; a RELEASE event: its shot).
 
     The shots that may cover a spot are the held ones (at their own spots, or leaving onto
     them) and those in flight whose swept box (kernel.sweep_box, current for every shot) comes
@@ -659,19 +659,19 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
     (few: the spots are at the nozzle), then each spot's own; in the cells', those of the cells
     a shot could reach the spot from (many spots, all over a scene of injected shots).
 
-    Returns the shots it looked at: those of them not HELD any more have left (drift logs
-    their paths' first rows: the function is the same with and without the log).
+    Those of the waiting shots not HELD any more have left (drift logs their paths' first rows:
+    the function is the same with and without the log). scratch: room for 3 n rows (the two
+    lists of shots near the spots), so that a call allocates nothing.
     """
-    waiting = waiting_in_order(tag, n) if leaving < 0 else np.full(1, leaving)
     if waiting.size == 0:  # most steps
-        return waiting
+        return
     cell_of, order, start, dims = cells
     span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bulk_x, bulk_y, bulk_z = grid
     c_x, c_y, c_z = centre
     contact = 2.0 * p.radius
     every_pair = side_x == np.inf
-    nearby = np.empty(n if contacts is not None and every_pair else 0, np.int64)
-    near = np.empty(n + n_fast if contacts is not None else 0, np.int64)
+    nearby = scratch[:n]
+    near = scratch[n:]  # (n + n_fast at most)
     count_nearby = 0
     # a waiting shot stands still, so a shot reaches its spot at up to |c| + its bound: the
     # cells a bulk shot may come from, and a fast one
@@ -684,13 +684,13 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
     fast_in_cells = n_fast > (2 * fx + 1) * (2 * fy + 1) * (2 * fz + 1)
     mx, my, mz = (max(bx, fx), max(by, fy), max(bz, fz)) if fast_in_cells else (bx, by, bz)
     if contacts is not None and every_pair:
-        lo = np.full(3, np.inf)
-        hi = np.full(3, -np.inf)
+        x_lo, y_lo, z_lo = np.inf, np.inf, np.inf
+        x_hi, y_hi, z_hi = -np.inf, -np.inf, -np.inf
         for i in waiting:
-            for c in range(3):
-                lo[c] = min(lo[c], kin[i, X + c] - p.radius)
-                hi[c] = max(hi[c], kin[i, X + c] + p.radius)
-        spots = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+            x_lo, x_hi = min(x_lo, kin[i, X] - p.radius), max(x_hi, kin[i, X] + p.radius)
+            y_lo, y_hi = min(y_lo, kin[i, Y] - p.radius), max(y_hi, kin[i, Y] + p.radius)
+            z_lo, z_hi = min(z_lo, kin[i, Z] - p.radius), max(z_hi, kin[i, Z] + p.radius)
+        spots = (x_lo, x_hi, y_lo, y_hi, z_lo, z_hi)
         for j in range(n):
             if tag[j, HELD] or not boxes_apart(boxes, spots, j):
                 nearby[count_nearby] = j
@@ -779,7 +779,6 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
             kin[i, LOCAL_TIME] = h  # (schedule queues its RELEASE at due)
         elif contacts is not None:  # in flight from the drift's start: the later spots' searches
             sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))  # see it by its box
-    return waiting
 
 
 @njit
@@ -808,7 +807,7 @@ def exit_time(kin, tag, j):
     return kin[j, SYNC] if tag[j, HELD] == LEAVING else kin[j, LOCAL_TIME]
 
 
-@njit
+@njit_borrowing
 def wait_again(kin, tag, i, h, p):
     """LEAVING shot i waits at the nozzle again: its release kick is undone (to round-off)."""
     length = (0.5 if p.order == 2 else 1.0) * (h - kin[i, SYNC])
@@ -820,13 +819,12 @@ def wait_again(kin, tag, i, h, p):
 
 @njit
 def log_releases(kin, tag, shots, t_step, trajectory_log, trajectory_shots):
-    """The first trajectory row of each of these shots that has left the nozzle (release's
-    return): where and when it left."""
-    if trajectory_log is not None:
-        for i in shots:
-            if tag[i, HELD] == 0 and tag[i, SHOT] < trajectory_shots:
-                M.log_row(trajectory_log, (float(tag[i, SHOT]), t_step + kin[i, SYNC], kin[i, X],
-                                           kin[i, Y], kin[i, Z]))
+    """The first trajectory row of each of these shots that has left the nozzle (the rows
+    release tried): where and when it left."""
+    for i in shots:
+        if tag[i, HELD] == 0 and tag[i, SHOT] < trajectory_shots:
+            M.log_row(trajectory_log, (float(tag[i, SHOT]), t_step + kin[i, SYNC], kin[i, X],
+                                       kin[i, Y], kin[i, Z]))
 
 
 @njit
@@ -868,6 +866,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     cells = (no_cells, no_cells, no_cells, np.ones(3, np.int64))
     fast = np.empty(n, np.int64)
     boxes = np.empty((6, n if contacts is not None else 0))
+    scratch = np.empty(3 * n if contacts is not None else 0, np.int64)  # release's
+    leaving = np.empty(1, np.int64)  # the shot of a RELEASE event, for release
     while True:
         size[0] = 0
         # A pair can only meet within the rest of the drift if, on every axis k, its centres
@@ -918,9 +918,11 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             for i in range(n):
                 sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
         if start_time == 0.0 and not released:
-            left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
-                           grid, (cx, cy, cz), counters, sizes, np.int64(-1))
-            log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
+            waiting = waiting_in_order(tag, n)
+            release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid,
+                    (cx, cy, cz), counters, sizes, waiting, scratch)
+            if trajectory_log is not None:
+                log_releases(kin, tag, waiting, t_step, trajectory_log, trajectory_shots)
             released = True
         queue = (times, ints, size)
         if all_pairs:  # one cell holding every shot, in the order of the boxes' x_lo, for
@@ -948,9 +950,11 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 break
             advance(kin, i, t)
             if j == RELEASE:
-                left = release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast,
-                               n_fast, grid, (cx, cy, cz), counters, sizes, i)
-                log_releases(kin, tag, left, t_step, trajectory_log, trajectory_shots)
+                leaving[0] = i
+                release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
+                        grid, (cx, cy, cz), counters, sizes, leaving, scratch)
+                if trajectory_log is not None:
+                    log_releases(kin, tag, leaving, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
                 to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
                 impact, vz, incident, absorbed, first, rests = plate_impact(

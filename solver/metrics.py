@@ -12,7 +12,7 @@ import pandas as pd
 from numba import types
 from numba.typed import List
 
-from solver.jit import njit
+from solver.jit import njit, njit_borrowing
 from solver.result import HISTOGRAMS
 
 # counter slots
@@ -101,7 +101,7 @@ def bin_of(ranges: np.ndarray, row: int, value: float, bins: int) -> int:
     return int(position) if 0.0 <= position < bins else -1
 
 
-@njit
+@njit_borrowing
 def add_to_histogram(hist: np.ndarray, ranges: np.ndarray, row: int, value: float,
                      weight: float, counters: np.ndarray) -> None:
     where = bin_of(ranges, row, value, hist.shape[1])
@@ -111,7 +111,7 @@ def add_to_histogram(hist: np.ndarray, ranges: np.ndarray, row: int, value: floa
         counters[OUTSIDE_BINS + row] += 1.0
 
 
-@njit
+@njit_borrowing
 def record_impact(counters, hist, ranges, x, vx, vy, vz, mass, absorbed, first,
                   resting) -> float:
     """Book one plate impact at x; (vx, vy, vz) is the velocity just before it (vz < 0),
@@ -139,7 +139,7 @@ def record_impact(counters, hist, ranges, x, vx, vy, vz, mass, absorbed, first,
     return incident
 
 
-@njit
+@njit_borrowing
 def record_size_impact(size_counters, size_hist, ranges, size_class, vz, incident, absorbed,
                        first) -> None:
     """Book one plate impact (vz < 0 just before it) in its shot's size class, and in the
@@ -159,7 +159,7 @@ def record_size_impact(size_counters, size_hist, ranges, size_class, vz, inciden
         row[SIZE_SUM_FIRST_VZ] -= vz
 
 
-@njit
+@njit_borrowing
 def record_collision(counters, hist, ranges, x, z, vzi, vzj) -> None:
     """Book one shot-shot collision at contact point (x, ., z); vzi and vzj: the two shots'
     instantaneous vertical velocities just before it."""
