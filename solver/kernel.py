@@ -637,7 +637,7 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
 
 @njit_borrowing
 def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid, centre,
-            counters, sizes, waiting, scratch):
+            counters, sizes, waiting, nearby, count_nearby, near):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -655,13 +655,14 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
 
     The shots that may cover a spot are the held ones (at their own spots, or leaving onto
     them) and those in flight whose swept box (kernel.sweep_box, current for every shot) comes
-    within a shot's radius of it: in the every-pair search, first those near any waiting spot
-    (few: the spots are at the nozzle), then each spot's own; in the cells', those of the cells
-    a shot could reach the spot from (many spots, all over a scene of injected shots).
+    within a shot's radius of it: in the every-pair search, each spot's own from nearby[:
+    count_nearby], the shots near any spot waiting at the drift's start (few: the spots are at
+    the nozzle; drift keeps the list, see near_spots); in the cells', those of the cells a shot
+    could reach the spot from (many spots, all over a scene of injected shots). near: room for
+    2 n rows, so that a call allocates nothing.
 
     Those of the waiting shots not HELD any more have left (drift logs their paths' first rows:
-    the function is the same with and without the log). scratch: room for 3 n rows (the two
-    lists of shots near the spots), so that a call allocates nothing.
+    the function is the same with and without the log).
     """
     if waiting.size == 0:  # most steps
         return
@@ -670,9 +671,6 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
     c_x, c_y, c_z = centre
     contact = 2.0 * p.radius
     every_pair = side_x == np.inf
-    nearby = scratch[:n]
-    near = scratch[n:]  # (n + n_fast at most)
-    count_nearby = 0
     # a waiting shot stands still, so a shot reaches its spot at up to |c| + its bound: the
     # cells a bulk shot may come from, and a fast one
     bx = reach_cells(abs(c_x), bulk_x, span, side_x, p.radius)
@@ -683,18 +681,6 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
     fz = reach_cells(abs(c_z), fast_z, span, side_z, p.radius)
     fast_in_cells = n_fast > (2 * fx + 1) * (2 * fy + 1) * (2 * fz + 1)
     mx, my, mz = (max(bx, fx), max(by, fy), max(bz, fz)) if fast_in_cells else (bx, by, bz)
-    if contacts is not None and every_pair:
-        x_lo, y_lo, z_lo = np.inf, np.inf, np.inf
-        x_hi, y_hi, z_hi = -np.inf, -np.inf, -np.inf
-        for i in waiting:
-            x_lo, x_hi = min(x_lo, kin[i, X] - p.radius), max(x_hi, kin[i, X] + p.radius)
-            y_lo, y_hi = min(y_lo, kin[i, Y] - p.radius), max(y_hi, kin[i, Y] + p.radius)
-            z_lo, z_hi = min(z_lo, kin[i, Z] - p.radius), max(z_hi, kin[i, Z] + p.radius)
-        spots = (x_lo, x_hi, y_lo, y_hi, z_lo, z_hi)
-        for j in range(n):
-            if tag[j, HELD] or not boxes_apart(boxes, spots, j):
-                nearby[count_nearby] = j
-                count_nearby += 1
     blocked = False
     for i in waiting:
         if blocked:  # an earlier shot waits past this step: so does this one
@@ -705,7 +691,7 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
         if contacts is not None:
             count = 0
             spot = (kin[i, X], kin[i, Y], kin[i, Z], radius_of(p, sizes, i))
-            for q in range(count_nearby):  # (every pair)
+            for q in range(count_nearby if every_pair else 0):
                 j = nearby[q]
                 if j != i and (tag[j, HELD] or not off_box(boxes, j, spot)):
                     near[count] = j
@@ -807,6 +793,34 @@ def exit_time(kin, tag, j):
     return kin[j, SYNC] if tag[j, HELD] == LEAVING else kin[j, LOCAL_TIME]
 
 
+@njit(inline="always")
+def spots_box(kin, waiting, radius):
+    """The box around the exit spots of these shots (empty: none)."""
+    x_lo, y_lo, z_lo = np.inf, np.inf, np.inf
+    x_hi, y_hi, z_hi = -np.inf, -np.inf, -np.inf
+    for i in waiting:
+        x_lo, x_hi = min(x_lo, kin[i, X] - radius), max(x_hi, kin[i, X] + radius)
+        y_lo, y_hi = min(y_lo, kin[i, Y] - radius), max(y_hi, kin[i, Y] + radius)
+        z_lo, z_hi = min(z_lo, kin[i, Z] - radius), max(z_hi, kin[i, Z] + radius)
+    return x_lo, x_hi, y_lo, y_hi, z_lo, z_hi
+
+
+@njit_borrowing
+def near_spots(tag, n, boxes, spots, nearby, listed):
+    """The every-pair search's list for release: the rows of the held shots and of those whose
+    swept box meets spots, the box around the spots waiting at the drift's start (nearby, in
+    row order; listed marks them). Returns their count. Only a contact (or leaving) changes a
+    box after this, so drift adds a shot whose new box meets the spots, and calls this again
+    only when every box is made anew (a restart)."""
+    count = 0
+    for j in range(n):
+        listed[j] = tag[j, HELD] != 0 or not boxes_apart(boxes, spots, j)
+        if listed[j]:
+            nearby[count] = j
+            count += 1
+    return count
+
+
 @njit_borrowing
 def wait_again(kin, tag, i, h, p):
     """LEAVING shot i waits at the nozzle again: its release kick is undone (to round-off)."""
@@ -865,8 +879,14 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     no_cells = np.empty(0, np.int64)
     cells = (no_cells, no_cells, no_cells, np.ones(3, np.int64))
     fast = np.empty(n, np.int64)
-    boxes = np.empty((6, n if contacts is not None else 0))
-    scratch = np.empty(3 * n if contacts is not None else 0, np.int64)  # release's
+    rows = n if contacts is not None else 0
+    boxes = np.empty((6, rows))
+    near = np.empty(2 * rows, np.int64)  # release's
+    nearby = np.empty(rows, np.int64)  # the every-pair search's shots near the spots
+    listed = np.zeros(rows, np.bool_)
+    count_nearby = 0
+    waiting = waiting_in_order(tag, n)  # the shots waiting at the nozzle at the drift's start
+    spots = spots_box(kin, waiting, p.radius)
     leaving = np.empty(1, np.int64)  # the shot of a RELEASE event, for release
     while True:
         size[0] = 0
@@ -917,10 +937,11 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         if contacts is not None:
             for i in range(n):
                 sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+            if all_pairs and waiting.size > 0:
+                count_nearby = near_spots(tag, n, boxes, spots, nearby, listed)
         if start_time == 0.0 and not released:
-            waiting = waiting_in_order(tag, n)
             release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid,
-                    (cx, cy, cz), counters, sizes, waiting, scratch)
+                    (cx, cy, cz), counters, sizes, waiting, nearby, count_nearby, near)
             if trajectory_log is not None:
                 log_releases(kin, tag, waiting, t_step, trajectory_log, trajectory_shots)
             released = True
@@ -952,7 +973,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             if j == RELEASE:
                 leaving[0] = i
                 release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
-                        grid, (cx, cy, cz), counters, sizes, leaving, scratch)
+                        grid, (cx, cy, cz), counters, sizes, leaving, nearby, count_nearby, near)
                 if trajectory_log is not None:
                     log_releases(kin, tag, leaving, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
@@ -999,6 +1020,11 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                                 bz)
                 if contacts is not None:
                     sweep_box(kin, boxes, k, h, radius_of(p, sizes, k))
+                    if (all_pairs and waiting.size > 0 and not listed[k]
+                            and not boxes_apart(boxes, spots, k)):  # now near the spots
+                        listed[k] = True
+                        nearby[count_nearby] = k
+                        count_nearby += 1
                 schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, queue, np.bool_(False),
                          fast, n_fast, grid, sizes)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
