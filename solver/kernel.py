@@ -382,12 +382,19 @@ def sweep_box(kin, boxes, k, h, radius):
 
 
 @njit(inline="always")
-def boxes_apart(boxes, box, j):
-    """Whether shot j's swept box (boxes' column j) and box are apart on some axis: one branch
-    on the axes' largest gap (a branch per axis mispredicts on most pairs, and ran the 3D
-    reference scene's kernel 1.6x slower)."""
+def box_gap(boxes, box, j):
+    """The largest of the six per-axis gaps between shot j's swept box (boxes' column j) and
+    box: positive where they are apart."""
     return max(boxes[0, j] - box[1], box[0] - boxes[1, j], boxes[2, j] - box[3],
-               box[2] - boxes[3, j], boxes[4, j] - box[5], box[4] - boxes[5, j]) > 0.0
+               box[2] - boxes[3, j], boxes[4, j] - box[5], box[4] - boxes[5, j])
+
+
+@njit(inline="always")
+def boxes_apart(boxes, box, j):
+    """Whether shot j's swept box and box are apart on some axis: one branch on the axes'
+    largest gap (a branch per axis mispredicts on most pairs, and ran the 3D reference scene's
+    kernel 1.6x slower)."""
+    return box_gap(boxes, box, j) > 0.0
 
 
 @njit(inline="always")
@@ -459,10 +466,11 @@ def queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size):
 
 
 @njit_borrowing
-def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_only, fast,
-             n_fast, grid, sizes):
+def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, queue, later_only,
+             fast, n_fast, grid, sizes):
     """Queue the next plate contact of shots first..last-1, and their contacts with other shots,
-    within the drift. later_only: the initial pass, which queues each pair once.
+    within the drift. later_only: the initial pass, which queues each pair once. gaps: room for
+    a box gap per shot.
 
     Bulk shots look one cell around; a fast shot looks as far as its bound and the fastest
     shot's need, so it finds every partner it can meet, and its pairs are its own to queue. A
@@ -501,11 +509,14 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, queue, later_o
                     queue_pair(kin, tag, min(i, j), max(i, j), contact, sizes, h, times, ints,
                                size)
             continue
-        if side_x == np.inf:  # all pairs, after a contact: its own loop, like the fast list's
+        if side_x == np.inf:  # all pairs, after a contact: its own loops, like the fast list's
             # below (one loop for both, choosing its candidates per pair, ran the 2D kernel
-            # 2 % and the 3D one 4 % slower)
+            # 2 % and the 3D one 4 % slower). Every gap first, in a loop without branches that
+            # LLVM vectorises, then the few that meet
             for j in range(order.size):
-                if not (boxes_apart(boxes, box, j) or j == i or kin[j, LOCAL_TIME] >= h):
+                gaps[j] = box_gap(boxes, box, j)
+            for j in range(order.size):
+                if not (gaps[j] > 0.0 or j == i or kin[j, LOCAL_TIME] >= h):
                     queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size)
             continue
         i_fast = tag[i, FAST]
@@ -881,6 +892,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     fast = np.empty(n, np.int64)
     rows = n if contacts is not None else 0
     boxes = np.empty((6, rows))
+    gaps = np.empty(rows)  # schedule's
     near = np.empty(2 * rows, np.int64)  # release's
     nearby = np.empty(rows, np.int64)  # the every-pair search's shots near the spots
     listed = np.zeros(rows, np.bool_)
@@ -950,8 +962,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             # schedule's first pass (release, before it, looks at the boxes, not the cells)
             cells = (np.zeros(n, np.int64), stable_argsort(boxes[0]), np.array([0, n]),
                      np.ones(3, np.int64))
-        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, queue, np.bool_(True),
-                 fast, n_fast, grid, sizes)
+        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, queue,
+                 np.bool_(True), fast, n_fast, grid, sizes)
         if size[1]:  # the queue overflowed: grow it and schedule again
             times, ints = grow(times, ints)
             size[1] = 0
@@ -1025,8 +1037,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                         listed[k] = True
                         nearby[count_nearby] = k
                         count_nearby += 1
-                schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, queue, np.bool_(False),
-                         fast, n_fast, grid, sizes)
+                schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, gaps, queue,
+                         np.bool_(False), fast, n_fast, grid, sizes)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
                 restart = t
                 break
