@@ -158,17 +158,12 @@ def grow_state(state: State, capacity: int) -> State:
 
 
 @njit(inline="always")
-def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter):
-    """(w, 1/tau, Re): the air's velocity relative to the shot (of the given diameter), the
-    drag's relaxation rate and the particle Reynolds number. Scalars in and out: an inlined
-    function with array arguments costs a reference count per call, which in the kick loop
-    would cost more than the lookup."""
-    if drag is None:
-        return 0.0, 0.0, 0.0, 0.0, 0.0
+def air_at(x, y, z, p, flow, drag):
+    """The air's velocity at (x, y, z) (zero in still air, or where no drag reads it)."""
     fx = 0.0
     fy = 0.0
     fz = 0.0
-    if flow is not None:
+    if flow is not None and drag is not None:
         r = math.sqrt(x * x + y * y)
         ur, uz = interpolate(flow, r * p.inv_flow_length, z * p.inv_flow_length)
         fz = uz * p.centreline_velocity
@@ -176,6 +171,24 @@ def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter):
             scale = ur * p.centreline_velocity / r
             fx = scale * x
             fy = scale * y
+    return fx, fy, fz
+
+
+@njit(inline="always")
+def slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter):
+    """(w, 1/tau, Re): the air's velocity relative to the shot (of the given diameter), the
+    drag's relaxation rate and the particle Reynolds number. Scalars in and out: an inlined
+    function with array arguments costs a reference count per call, which in the kick loop
+    would cost more than the lookup."""
+    fx, fy, fz = air_at(x, y, z, p, flow, drag)
+    return slip_and_rate_in(fx, fy, fz, vx, vy, vz, drag, diameter)
+
+
+@njit(inline="always")
+def slip_and_rate_in(fx, fy, fz, vx, vy, vz, drag, diameter):
+    """slip_and_rate in the air velocity (fx, fy, fz)."""
+    if drag is None:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
     wx = fx - vx
     wy = fy - vy
     wz = fz - vz
@@ -234,8 +247,8 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
             length = 0.5 * (h - kin[i, SYNC]) + 0.5 * h
         diameter = diameter_of(drag, sizes, i)
         ux, uy, uz = kin[i, VX], kin[i, VY], kin[i, VZ]  # the velocity the kick starts from
-        wx, wy, wz, rate, reynolds = slip_and_rate(kin[i, X], kin[i, Y], kin[i, Z], ux, uy, uz,
-                                                   p, flow, drag, diameter)
+        fx, fy, fz = air_at(kin[i, X], kin[i, Y], kin[i, Z], p, flow, drag)
+        wx, wy, wz, rate, reynolds = slip_and_rate_in(fx, fy, fz, ux, uy, uz, drag, diameter)
         if end_of_step and p.order == 2 and not tag[i, RESTING]:  # (in free flight: a resting
             # shot's normal force comes after the kick, below)
             m = substeps(wx * rate + p.gx - kin[i, AX], wy * rate + p.gy - kin[i, AY],
@@ -243,8 +256,8 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
             if m > 1:  # the step's own part along the path, then the next step's half kick
                 ux, uy, uz = path_velocity(kin, i, h, h, m, p, flow, drag, counters, sizes)
                 length = 0.5 * h
-                wx, wy, wz, rate, reynolds = slip_and_rate(kin[i, X], kin[i, Y], kin[i, Z], ux,
-                                                           uy, uz, p, flow, drag, diameter)
+                wx, wy, wz, rate, reynolds = slip_and_rate_in(fx, fy, fz, ux, uy, uz, drag,
+                                                              diameter)  # (the same air)
         vx, vy, vz, reynolds = kicked_by(wx, wy, wz, rate, reynolds, ux, uy, uz, length, p,
                                          drag, diameter)
         max_reynolds = max(max_reynolds, reynolds)

@@ -7,6 +7,8 @@ them (``outputs.events``, ``outputs.trajectories``).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pandas as pd
 from numba import types
@@ -182,11 +184,12 @@ def log_to_array(log, width: int) -> np.ndarray:
 
 
 def summarise(counters: np.ndarray) -> dict[str, float]:
-    """The scalar metrics of solver.result.METRICS from the kernel's counters."""
-    c = counters
+    """The scalar metrics of solver.result.METRICS from the kernel's counters (Python floats:
+    a list's items, each read faster than a numpy scalar, the same IEEE arithmetic)."""
+    c = counters.tolist()
     impacts, first = c[PLATE_IMPACTS], c[FIRST_IMPACTS]
-    mean_first_x = c[SUM_FIRST_X] / first if first else np.nan
-    spread = np.sqrt(max(c[SUM_FIRST_X2] / first - mean_first_x**2, 0.0)) if first else np.nan
+    mean_first_x = c[SUM_FIRST_X] / first if first else math.nan
+    spread = math.sqrt(max(c[SUM_FIRST_X2] / first - mean_first_x**2, 0.0)) if first else math.nan
     return {
         "shots": c[EMITTED],
         "plate_impacts": impacts,
@@ -198,12 +201,12 @@ def summarise(counters: np.ndarray) -> dict[str, float]:
         "absorbed_energy_J": c[ABSORBED_ENERGY],
         "incident_energy_per_impact_J": c[INCIDENT_ENERGY] / impacts if impacts else 0.0,
         "absorbed_energy_per_shot_J": c[ABSORBED_ENERGY] / c[EMITTED] if c[EMITTED] else 0.0,
-        "first_impact_velocity_m_s": c[SUM_FIRST_VZ] / first if first else np.nan,
-        "impact_velocity_m_s": c[SUM_VZ] / impacts if impacts else np.nan,
+        "first_impact_velocity_m_s": c[SUM_FIRST_VZ] / first if first else math.nan,
+        "impact_velocity_m_s": c[SUM_VZ] / impacts if impacts else math.nan,
         "impact_velocity_max_m_s": c[MAX_VZ],
         "impact_spread_mm": spread * 1e3,
         "collision_height_mm": (c[SUM_COLLISION_Z] / c[COLLISIONS] * 1e3
-                                if c[COLLISIONS] else np.nan),
+                                if c[COLLISIONS] else math.nan),
         "steps": c[STEPS],
         "shot_steps": c[SHOT_STEPS],
     }

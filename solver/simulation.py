@@ -385,22 +385,23 @@ def _paths(table: pd.DataFrame | None) -> pd.DataFrame | None:
 
 
 def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
+    c = counters.tolist()  # (Python floats: read faster than numpy scalars)
     out = list(sc.warnings)  # the likely unit slips, also warned (SceneWarning) at load
-    if counters[M.MAX_REYNOLDS] > RE_TABLE_MAX:
-        out.append(f"particle Reynolds number reached {counters[M.MAX_REYNOLDS]:.3g}, beyond the "
+    if c[M.MAX_REYNOLDS] > RE_TABLE_MAX:
+        out.append(f"particle Reynolds number reached {c[M.MAX_REYNOLDS]:.3g}, beyond the "
                    f"drag law's range (35000): C_d = 0.445 (Newton regime) was kept")
-    outside = _outside_bins(counters)
+    outside = _outside_bins(c)
     if outside:
         out.append(f"histogram entries fell outside the bin ranges: {outside}")
-    if counters[M.EVENT_LIMIT_HITS]:
+    if c[M.EVENT_LIMIT_HITS]:
         out.append("a contact cluster exceeded the events-per-step limit (inelastic collapse?); "
                    "its remaining contacts in that step were skipped")
-    if counters[M.SLOW_CONTACTS]:
-        out.append(f"{counters[M.SLOW_CONTACTS]:.0f} shot-shot contacts slower than "
+    if c[M.SLOW_CONTACTS]:
+        out.append(f"{c[M.SLOW_CONTACTS]:.0f} shot-shot contacts slower than "
                    f"plate.rest_speed_m_s (shots resting against each other) were resolved but "
                    f"not counted as collisions")
-    if counters[M.WAITED]:
-        out.append(f"shots waited {counters[M.WAITED] * sc.step * 1e3:.3g} ms in all at the nozzle "
+    if c[M.WAITED]:
+        out.append(f"shots waited {c[M.WAITED] * sc.step * 1e3:.3g} ms in all at the nozzle "
                    f"for a clear exit spot: the emission rate is more than the exit passes "
                    f"(and such a queue makes every step slower)")
     if code == K.TIME_LIMIT:
@@ -408,10 +409,10 @@ def _warnings(sc: Scene, counters: np.ndarray, code: int) -> list[str]:
     return out
 
 
-def _outside_bins(counters: np.ndarray) -> str:
+def _outside_bins(c: list[float]) -> str:
     """Which histograms lost entries beyond their range, and the setting each range is from
     ("" if none did)."""
-    return ", ".join(f"{name} {counters[M.OUTSIDE_BINS + row]:.0f} (range: {setting})"
+    return ", ".join(f"{name} {c[M.OUTSIDE_BINS + row]:.0f} (range: {setting})"
                      for row, (name, setting) in enumerate(zip(M.HIST_NAMES, M.RANGE_SETTINGS,
                                                                strict=True))
-                     if counters[M.OUTSIDE_BINS + row])
+                     if c[M.OUTSIDE_BINS + row])
