@@ -50,15 +50,17 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
                                                 k.counters, k.sizes)
     i, x = np.int64(0), 0.0
     cells = (np.empty(0, np.int64),) * 3 + (np.ones(3, np.int64),)  # as build_cells returns
-    fast, grid = np.empty(0, np.int64), (0.0,) * 10
+    rows = np.empty(0, np.int64)  # fast, release's lists
+    grid = (0.0,) * 10
     boxes = np.empty((6, 0))  # the shots' swept boxes, as drift makes them
+    gaps = np.empty(0)
     times, ints, _ = k.queue
     return {
         "kick": (kin, tag, i, i, x, np.bool_(True), p, flow, drag, counters, sizes),
-        "schedule": (kin, tag, i, i, x, p, contacts, cells, boxes, k.queue, np.bool_(True),
-                     fast, i, grid, sizes),
-        "release": (kin, tag, i, x, p, flow, drag, contacts, cells, boxes, fast, i, grid,
-                    (x, x, x), counters, sizes, i),
+        "schedule": (kin, tag, i, i, x, p, contacts, cells, boxes, gaps, k.queue,
+                     np.bool_(True), rows, i, grid, sizes),
+        "release": (kin, tag, i, x, p, flow, drag, contacts, cells, boxes, rows, i, grid,
+                    (x, x, x), counters, sizes, rows, rows, i, rows),
         "to_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
         "from_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
         "shot_collision": (kin, tag, i, i, x, x, p, flow, drag, contacts, counters, k.hist,

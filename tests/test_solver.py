@@ -571,12 +571,21 @@ def test_the_warm_up_types_each_callee_as_the_kernel_calls_it():
     # compiling the default kernel (tests/conftest.py) saved each callee to numba's cache under
     # the types drift and run pass it: solver.warmup's stand-ins find every one of them there
     # (a stand-in of another type would compile a callee of its own, which the kernel never uses)
+    import numba
+
+    from solver import kernel as K
     from solver import warmup
 
     scene = {"nozzle": {"rate_shots_s": 1951.5}}  # the main job's kernel
     simulate({**scene, "shots": 5})
     names = [name for share in warmup.SHARES for name in share]
-    assert set(names) <= set(warmup.callee_arguments(scene)) and len(set(names)) == len(names)
+    arguments = warmup.callee_arguments(scene)
+    assert set(names) <= set(arguments) and len(set(names)) == len(names)
+    for name in names:  # (compile_share swallows a stand-in that no longer fits: it raises here)
+        dispatcher = getattr(K, name)
+        misses = sum(dispatcher.stats.cache_misses.values())
+        dispatcher.compile(tuple(numba.typeof(a) for a in arguments[name]))
+        assert sum(dispatcher.stats.cache_misses.values()) == misses, name
     assert [warmup.compile_share(scene, k) for k in range(len(warmup.SHARES))] == [0, 0]
 
 
