@@ -673,9 +673,9 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
 
     The clear spot is foreseen at the drift's start from straight paths, which a contact before
     the due time may bend back onto it: a shot due within the drift is LEAVING, out of every
-    search until its queued RELEASE event, at which release(..., leaving=i) looks again with
-    the paths as they are then, and lets it leave, or makes it wait on. waiting: the rows to
-    try, in emission order (the drift's start: every waiting shot; a RELEASE event: its shot).
+    search until its queued RELEASE event, at which release looks again with the paths as they
+    are then, and lets it leave, or makes it wait on. waiting: the rows to try, in emission
+    order (the drift's start: every waiting shot; a RELEASE event: its shot).
 
     The shots that may cover a spot are the held ones (at their own spots, or leaving onto
     them) and those in flight whose swept box (kernel.sweep_box, current for every shot) comes
