@@ -28,14 +28,14 @@ from solver.scene import load_scene
 from solver.simulation import kernel_inputs, kernel_switches
 
 # The shares, balanced by the CPU each callee's compile took (Table 2's runs' kernel, numba's
-# compile event listener): kick 2.3 s (with path_velocity), release 2.8 s (with
-# waiting_in_order and wait_again), from_instant 0.8 s, shot_collision 1.1 s; and schedule
-# 3.2 s, to_instant 1.2 s, build_cells 0.9 s, reorder 0.9 s, plate_impact 0.8 s,
-# _velocity_bounds 0.3 s, grow 0.2 s. Only drift and run are left for the kernel's own compile
-# (about 5 s). Order matters across the shares: a callee another share compiles is loaded if it
-# is in the cache by then, and compiled twice if not. So kick comes first (it compiles
-# path_velocity, which to_instant calls, in its first second; schedule leads the other share),
-# and shot_collision last (it calls to_instant, done by then in the other share).
+# compile event listener, before drift took over release's call of waiting_in_order): kick 2.3 s
+# (with path_velocity), release 2.8 s (with waiting_in_order and wait_again), from_instant 0.8 s,
+# shot_collision 1.1 s; and schedule 3.2 s, to_instant 1.2 s, build_cells 0.9 s, reorder 0.9 s,
+# plate_impact 0.8 s, _velocity_bounds 0.3 s, grow 0.2 s. Only drift and run are left for the
+# kernel's own compile (about 5 s). Order matters across the shares: a callee another share compiles
+# is loaded if it is in the cache by then, and compiled twice if not. So kick comes first (it
+# compiles path_velocity, which to_instant calls, in its first second; schedule leads the other
+# share), and shot_collision last (it calls to_instant, done by then in the other share).
 SHARES = (("kick", "release", "from_instant", "shot_collision"),
           ("schedule", "to_instant", "build_cells", "reorder", "plate_impact",
            "_velocity_bounds", "grow"))
