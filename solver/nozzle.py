@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.flow import jet_width, mean_exit_factor
+from solver.jit import njit
 from solver.scene import Scene
 
 
@@ -81,52 +82,88 @@ class Nozzle:
                 states = np.column_stack([states, s.initial_classes[first:first + count]])
             return np.zeros(count), states
         times = np.arange(first, first + count) / self.rate
-        radius = s.nozzle_radius
-        # on 1D arrays, one per component (a shot's radial and tangent unit vectors (rx, ry),
-        # (-ry, rx)): numpy's fixed cost per call is most of the time on a few hundred shots
+        # numpy draws the streams and takes the exp, sin and cos (its SIMD versions: numba's
+        # libm ones differ in the last bit); the arithmetic between them is two numba calls
+        # (numpy's fixed cost per call was most of the time on a few hundred shots)
         u = self._stream("position").random(count)
+        # the tilt's Gaussians are drawn in pairs, one kept: the stream stays as it was, and
+        # so do the 2D shots
+        normal = self._stream("angle").standard_normal((count, 2))[:, 0]
         if s.dimension == 2:
             rho = 2.0 * u - 1.0  # signed exit position / R, uniform on the segment
-            rx, ry = np.sign(rho), np.zeros(count)
+            radial = np.empty((0, 2))  # (rx, ry) = (sign(rho), 0): computed in _tilts
+            turn = radial
         else:
             rho = np.sqrt(u)  # uniform over the disk's area
             phi = 2.0 * np.pi * self._stream("azimuth").random(count)
-            rx, ry = np.cos(phi), np.sin(phi)
-        spread = np.abs(rho)
+            psi = 2.0 * np.pi * self._stream("tilt_azimuth").random(count)
+            radial = np.column_stack((np.cos(phi), np.sin(phi)))
+            turn = np.column_stack((np.cos(psi), np.sin(psi)))
         speed = self.centreline_velocity * np.exp(-rho**2 / self.k)
         if s.speed_jitter:  # (0: the stream is not drawn; no other stream depends on it)
             speed *= 1.0 + s.speed_jitter * self._stream("jitter").standard_normal(count)
-        # tilt away from the axis: mean divergence and random spread both grow with |r0|/R. The
-        # random tilt's polar angle is |N(0, s)| in both dimensions (the 2D model's Gaussian is
-        # its section), pointing radially outward or inward in 2D and at a uniform azimuth about
-        # the radial direction in 3D: two Gaussian tilt axes would make it Rayleigh, 1.4x wider
-        # drawn in pairs, one kept: the stream stays as it was, and so do the 2D shots
-        normal = self._stream("angle").standard_normal((count, 2))[:, 0]
-        if s.dimension == 2:
-            random_x, random_y = normal * rx, normal * ry
-        else:
-            psi = 2.0 * np.pi * self._stream("tilt_azimuth").random(count)
-            cos_psi, sin_psi = np.cos(psi), np.sin(psi)
-            size = np.abs(normal)
-            random_x = size * (cos_psi * rx + sin_psi * -ry)
-            random_y = size * (cos_psi * ry + sin_psi * rx)
-        mean_tilt, random_tilt = s.divergence_edge * spread, s.spread_edge * spread
-        tilt_x = mean_tilt * rx + random_tilt * random_x
-        tilt_y = mean_tilt * ry + random_tilt * random_y
-        theta = np.hypot(tilt_x, tilt_y)
-        tilted = theta > 0
-        lateral = speed * np.sin(theta)
+        tilt = _tilts(rho, normal, radial, turn, s.divergence_edge, s.spread_edge)
+        theta = tilt[:, 2]
         states = np.empty((count, 7 if s.sized else 6))
         if s.sized:  # each shot's class, by number: the classes' mass shares are their fractions
             states[:, 6] = self._stream("size").choice(len(s.diameters), size=count,
                                                        p=s.number_fractions)
-        states[:, 0] = rho * radius if s.dimension == 2 else rho * radius * rx
-        states[:, 1] = 0.0 if s.dimension == 2 else rho * radius * ry
-        states[:, 2] = s.standoff
-        states[:, 3] = lateral * np.divide(tilt_x, theta, out=np.zeros(count), where=tilted)
-        states[:, 4] = lateral * np.divide(tilt_y, theta, out=np.zeros(count), where=tilted)
-        states[:, 5] = -speed * np.cos(theta)
+        _fill_states(states, rho, radial, speed, tilt, np.sin(theta), np.cos(theta),
+                     s.nozzle_radius, s.standoff)
         return times, states
+
+
+@njit
+def _tilts(rho, normal, radial, turn, divergence_edge, spread_edge):
+    """(count, 3): each shot's tilt away from the axis, (tilt_x, tilt_y, theta = its polar
+    angle). rho: the exit position over R (signed in 2D); radial: the radial unit vectors
+    (rx, ry) in 3D (empty in 2D: (sign(rho), 0)); turn: (cos, sin) of the random tilt's
+    azimuth about the radial direction (3D). The mean divergence and the random spread both grow
+    with |rho|; the random tilt's polar angle is |N(0, s)| in both dimensions (the 2D model's
+    Gaussian is its section), pointing radially outward or inward in 2D and at a uniform azimuth
+    about the radial direction in 3D: two Gaussian tilt axes would make it Rayleigh, 1.4x
+    wider."""
+    count = rho.size
+    out = np.empty((count, 3))
+    planar = radial.shape[0] == 0
+    for i in range(count):
+        spread = abs(rho[i])
+        if planar:
+            rx, ry = np.sign(rho[i]), 0.0
+            random_x, random_y = normal[i] * rx, normal[i] * ry
+        else:
+            rx, ry = radial[i, 0], radial[i, 1]
+            size = abs(normal[i])
+            cos_psi, sin_psi = turn[i, 0], turn[i, 1]
+            random_x = size * (cos_psi * rx + sin_psi * -ry)
+            random_y = size * (cos_psi * ry + sin_psi * rx)
+        mean_tilt, random_tilt = divergence_edge * spread, spread_edge * spread
+        tilt_x = mean_tilt * rx + random_tilt * random_x
+        tilt_y = mean_tilt * ry + random_tilt * random_y
+        out[i, 0] = tilt_x
+        out[i, 1] = tilt_y
+        out[i, 2] = math.hypot(tilt_x, tilt_y)
+    return out
+
+
+@njit
+def _fill_states(states, rho, radial, speed, tilt, sin_theta, cos_theta, radius, standoff):
+    """states[:, :6] = x, y, z, vx, vy, vz of the shots leaving at rho (over R; radial as in
+    _tilts) with the given speeds and tilts."""
+    planar = radial.shape[0] == 0
+    for i in range(rho.size):
+        lateral = speed[i] * sin_theta[i]
+        theta = tilt[i, 2]
+        if planar:
+            states[i, 0] = rho[i] * radius
+            states[i, 1] = 0.0
+        else:
+            states[i, 0] = rho[i] * radius * radial[i, 0]
+            states[i, 1] = rho[i] * radius * radial[i, 1]
+        states[i, 2] = standoff
+        states[i, 3] = lateral * (tilt[i, 0] / theta) if theta > 0 else 0.0
+        states[i, 4] = lateral * (tilt[i, 1] / theta) if theta > 0 else 0.0
+        states[i, 5] = -speed[i] * cos_theta[i]
 
 
 def _as_3d(rows: np.ndarray, dimension: int) -> np.ndarray:
