@@ -52,6 +52,7 @@ REORDER_EVERY = 16
 REORDER_BOX_RADII = 16.0
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 MAX_SUBSTEPS = 32  # of path_velocity, per shot and step
+NO_AIR = (np.nan, np.nan, np.nan)  # to_instant's air, where it read none
 BOX_MARGIN = 1e-6  # of a shot's radius, added to its swept box: round-off never rejects a pair
 
 Params = namedtuple("Params", [
@@ -164,6 +165,13 @@ def air_at(x, y, z, p, flow, drag):
     fy = 0.0
     fz = 0.0
     if flow is not None and drag is not None:
+        if y == 0.0:  # in the plane of a 2D scene: r = |x|, u_x = sign(x) u_r (no sqrt, no
+            # division on the chain a kick waits for)
+            ur, uz = interpolate(flow, abs(x) * p.inv_flow_length, z * p.inv_flow_length)
+            fz = uz * p.centreline_velocity
+            if x != 0.0:
+                fx = math.copysign(ur * p.centreline_velocity, x)
+            return fx, fy, fz
         r = math.sqrt(x * x + y * y)
         ur, uz = interpolate(flow, r * p.inv_flow_length, z * p.inv_flow_length)
         fz = uz * p.centreline_velocity
@@ -242,39 +250,48 @@ def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
     for i in range(first, last):
         if tag[i, HELD]:  # still waiting at the nozzle: it keeps its exit velocity
             continue
-        length = h
-        if end_of_step and p.order == 2:
-            length = 0.5 * (h - kin[i, SYNC]) + 0.5 * h
-        diameter = diameter_of(drag, sizes, i)
-        ux, uy, uz = kin[i, VX], kin[i, VY], kin[i, VZ]  # the velocity the kick starts from
         fx, fy, fz = air_at(kin[i, X], kin[i, Y], kin[i, Z], p, flow, drag)
-        wx, wy, wz, rate, reynolds = slip_and_rate_in(fx, fy, fz, ux, uy, uz, drag, diameter)
-        if end_of_step and p.order == 2 and not tag[i, RESTING]:  # (in free flight: a resting
-            # shot's normal force comes after the kick, below)
-            m = substeps(wx * rate + p.gx - kin[i, AX], wy * rate + p.gy - kin[i, AY],
-                         wz * rate + p.gz - kin[i, AZ], h - kin[i, SYNC], p.path_error)
-            if m > 1:  # the step's own part along the path, then the next step's half kick
-                ux, uy, uz = path_velocity(kin, i, h, h, m, p, flow, drag, counters, sizes)
-                length = 0.5 * h
-                wx, wy, wz, rate, reynolds = slip_and_rate_in(fx, fy, fz, ux, uy, uz, drag,
-                                                              diameter)  # (the same air)
-        vx, vy, vz, reynolds = kicked_by(wx, wy, wz, rate, reynolds, ux, uy, uz, length, p,
-                                         drag, diameter)
-        max_reynolds = max(max_reynolds, reynolds)
-        if tag[i, RESTING]:
-            if vz > 0.0:  # the air lifts it off the plate
-                tag[i, RESTING] = 0
-            else:  # the plate's normal force
-                vz = 0.0
-        kin[i, AX] = (vx - ux) / length
-        kin[i, AY] = (vy - uy) / length
-        kin[i, AZ] = (vz - uz) / length
-        kin[i, VX] = vx
-        kin[i, VY] = vy
-        kin[i, VZ] = vz
-        if end_of_step:
-            kin[i, SYNC] = 0.0
+        max_reynolds = max(max_reynolds, kick_one(kin, tag, i, h, end_of_step, fx, fy, fz, p,
+                                                  flow, drag, counters, sizes))
     counters[M.MAX_REYNOLDS] = max_reynolds
+
+
+@njit(inline="always")
+def kick_one(kin, tag, i, h, end_of_step, fx, fy, fz, p, flow, drag, counters, sizes):
+    """kick's update of shot i, in the air (fx, fy, fz) at its position. Returns the Reynolds
+    number at the kick's start. (Inlined into kick and from_instant, both borrowing: no
+    reference counts.)"""
+    length = h
+    if end_of_step and p.order == 2:
+        length = 0.5 * (h - kin[i, SYNC]) + 0.5 * h
+    diameter = diameter_of(drag, sizes, i)
+    ux, uy, uz = kin[i, VX], kin[i, VY], kin[i, VZ]  # the velocity the kick starts from
+    wx, wy, wz, rate, reynolds = slip_and_rate_in(fx, fy, fz, ux, uy, uz, drag, diameter)
+    if end_of_step and p.order == 2 and not tag[i, RESTING]:  # (in free flight: a resting
+        # shot's normal force comes after the kick, below)
+        m = substeps(wx * rate + p.gx - kin[i, AX], wy * rate + p.gy - kin[i, AY],
+                     wz * rate + p.gz - kin[i, AZ], h - kin[i, SYNC], p.path_error)
+        if m > 1:  # the step's own part along the path, then the next step's half kick
+            ux, uy, uz = path_velocity(kin, i, h, h, m, p, flow, drag, counters, sizes)
+            length = 0.5 * h
+            wx, wy, wz, rate, reynolds = slip_and_rate_in(fx, fy, fz, ux, uy, uz, drag,
+                                                          diameter)  # (the same air)
+    vx, vy, vz, reynolds = kicked_by(wx, wy, wz, rate, reynolds, ux, uy, uz, length, p,
+                                     drag, diameter)
+    if tag[i, RESTING]:
+        if vz > 0.0:  # the air lifts it off the plate
+            tag[i, RESTING] = 0
+        else:  # the plate's normal force
+            vz = 0.0
+    kin[i, AX] = (vx - ux) / length
+    kin[i, AY] = (vy - uy) / length
+    kin[i, AZ] = (vz - uz) / length
+    kin[i, VX] = vx
+    kin[i, VY] = vy
+    kin[i, VZ] = vz
+    if end_of_step:
+        kin[i, SYNC] = 0.0
+    return reynolds
 
 
 @njit_borrowing
@@ -288,6 +305,9 @@ def to_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes):
     layer, crossed within a step), by path_velocity's substeps; a shot resting on the plate,
     held by the normal force that the kicks apply, keeps the trapezoid. Euler: the
     acceleration at the sync point, first order.
+
+    Returns the air's velocity at the shot's position if it read it (kdk, some time lived),
+    else NO_AIR: from_instant's kick after the contact, at the same point, reuses it.
     """
     w = 0.5 if p.order == 2 else 1.0
     sync = kin[k, SYNC]
@@ -296,23 +316,26 @@ def to_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes):
     vy = kin[k, VY] - kin[k, AY] * w * (h - sync)
     vz = kin[k, VZ] - kin[k, AZ] * w * (h - sync)
     ax, ay, az = kin[k, AX], kin[k, AY], kin[k, AZ]
+    air = NO_AIR
     if p.order == 2 and lived > 0.0:
         px, py, pz = vx + ax * lived, vy + ay * lived, vz + az * lived  # predictor
-        wx, wy, wz, rate, reynolds = slip_and_rate(kin[k, X], kin[k, Y], kin[k, Z], px, py, pz,
-                                                   p, flow, drag, diameter_of(drag, sizes, k))
+        air = air_at(kin[k, X], kin[k, Y], kin[k, Z], p, flow, drag)
+        wx, wy, wz, rate, reynolds = slip_and_rate_in(air[0], air[1], air[2], px, py, pz, drag,
+                                                      diameter_of(drag, sizes, k))
         counters[M.MAX_REYNOLDS] = max(counters[M.MAX_REYNOLDS], reynolds)
         m = substeps(wx * rate + p.gx - ax, wy * rate + p.gy - ay, wz * rate + p.gz - az, lived,
                      p.path_error)
         if m > 1 and not tag[k, RESTING]:
             kin[k, VX], kin[k, VY], kin[k, VZ] = path_velocity(kin, k, t, h, m, p, flow, drag,
                                                                counters, sizes)
-            return
+            return air
         ax = 0.5 * (ax + wx * rate + p.gx)
         ay = 0.5 * (ay + wy * rate + p.gy)
         az = 0.5 * (az + wz * rate + p.gz)
     kin[k, VX] = vx + ax * lived
     kin[k, VY] = vy + ay * lived
     kin[k, VZ] = vz + az * lived
+    return air
 
 
 @njit(inline="always")
@@ -352,13 +375,19 @@ def path_velocity(kin, k, t, h, m, p, flow, drag, counters, sizes):
 
 
 @njit_borrowing
-def from_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes):
+def from_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes, air):
     """Instantaneous velocity after a contact at t -> drift velocity for the rest of the step:
-    the kick of the remaining time at the contact point, so a contact costs no order."""
+    the kick of the remaining time at the contact point, so a contact costs no order. air: the
+    air's velocity there, as to_instant returns it (NO_AIR: not read yet; the plate's contact
+    moves the shot onto the plate exactly, by round-off, so its air is the same)."""
     kin[k, SYNC] = t
-    if h > t:
-        kick(kin, tag, k, k + 1, (0.5 if p.order == 2 else 1.0) * (h - t), np.bool_(False), p,
-             flow, drag, counters, sizes)
+    if h > t and not tag[k, HELD]:
+        fx, fy, fz = air
+        if math.isnan(fx):
+            fx, fy, fz = air_at(kin[k, X], kin[k, Y], kin[k, Z], p, flow, drag)
+        reynolds = kick_one(kin, tag, k, (0.5 if p.order == 2 else 1.0) * (h - t),
+                            np.bool_(False), fx, fy, fz, p, flow, drag, counters, sizes)
+        counters[M.MAX_REYNOLDS] = max(counters[M.MAX_REYNOLDS], reynolds)
 
 
 @njit(inline="always")
@@ -633,8 +662,8 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
     if dist == 0.0:  # coincident centres: no line of centres, nothing to exchange
         return False, NO_VELOCITIES, NO_VELOCITIES
     nx, ny, nz = dx / dist, dy / dist, dz / dist
-    to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
-    to_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes)
+    air_i = to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
+    air_j = to_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes)
     vxi, vyi, vzi = kin[i, VX], kin[i, VY], kin[i, VZ]
     vxj, vyj, vzj = kin[j, VX], kin[j, VY], kin[j, VZ]
     approach = (vxi - vxj) * nx + (vyi - vyj) * ny + (vzi - vzj) * nz
@@ -647,8 +676,8 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
         M.record_collision(counters, hist, ranges, 0.5 * (kin[i, X] + kin[j, X]),
                            0.5 * (kin[i, Z] + kin[j, Z]), vzi, vzj)
         after = (kin[i, VX], kin[i, VY], kin[i, VZ], kin[j, VX], kin[j, VY], kin[j, VZ])
-    from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
-    from_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes)
+    from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes, air_i)
+    from_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes, air_j)
     if not bounce:
         collide(kin, i, j, nx, ny, nz, mass_of(p, sizes, i), mass_of(p, sizes, j), 0.0, VX)
         counters[M.SLOW_CONTACTS] += 1.0
@@ -1002,7 +1031,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 if trajectory_log is not None:
                     log_releases(kin, tag, leaving, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
-                to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
+                air = to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
                 impact, vz, incident, absorbed, first, rests = plate_impact(
                     kin, tag, i, p, counters, hist, ranges, sizes)
                 if impact_log is not None and impact:
@@ -1010,7 +1039,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                                            kin[i, Z], kin[i, VX], kin[i, VY], vz, incident,
                                            absorbed, 1.0 if first else 0.0,
                                            1.0 if rests else 0.0))
-                from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
+                from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes, air)
             elif contacts is not None:  # (a None test, so numba prunes it without contacts)
                 advance(kin, j, t)
                 bounce, before, after = shot_collision(kin, tag, i, j, t, h, p, flow, drag,

@@ -62,7 +62,7 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
         "release": (kin, tag, i, x, p, flow, drag, contacts, cells, boxes, rows, i, grid,
                     (x, x, x), counters, sizes, rows, rows, i, rows),
         "to_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
-        "from_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
+        "from_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes, (x, x, x)),
         "shot_collision": (kin, tag, i, i, x, x, p, flow, drag, contacts, counters, k.hist,
                            k.ranges, sizes),
         "build_cells": (kin, i, x, x, x, i),
