@@ -96,6 +96,14 @@ WAITING, LEAVING = 1, 2  # the held column's values
 NO_VELOCITIES = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # a pair's, where shot_collision books none
 RELEASE = -2  # the partner of a queued event at which a LEAVING shot leaves (-1: the plate)
 State = namedtuple("State", ["kin", "tag", "clock"])
+# drift's working arrays, made once per kernel.run call with a row (or two) per state row:
+# made per drift, their allocations and frees were about a tenth of a 2D reference scene's
+# kernel (boxes: the swept boxes; gaps: schedule's; near, nearby, listed: release's and its
+# list; fast: the fast shots' rows; order, spare: stable_argsort_into's; held, emitted, waiting:
+# waiting_in_order's; no_cells, cell_of, start, dims: the every-pair search's one cell)
+Scratch = namedtuple("Scratch", ["boxes", "gaps", "near", "nearby", "listed", "fast", "order",
+                                 "spare", "held", "emitted", "waiting", "leaving", "no_cells",
+                                 "cell_of", "start", "dims"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
@@ -820,23 +828,20 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
             sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))  # see it by its box
 
 
-@njit
-def waiting_in_order(tag, n):
-    """The rows of the shots waiting at the nozzle, in emission order (none: no allocation)."""
-    count = 0
-    for i in range(n):
-        count += tag[i, HELD]
-    if count == 0:
-        return np.empty(0, np.int64)
-    waiting = np.empty(count, np.int64)
-    emitted = np.empty(count, np.int64)
+@njit_borrowing
+def waiting_in_order(tag, n, held, emitted, order, spare, waiting):
+    """How many shots wait at the nozzle; their rows, in emission order, in waiting[:count]
+    (held, emitted, order, spare: room for the sort's rows and keys)."""
     count = 0
     for i in range(n):
         if tag[i, HELD]:
-            waiting[count] = i
+            held[count] = i
             emitted[count] = tag[i, SHOT]
             count += 1
-    return waiting[stable_argsort(emitted)]
+    stable_argsort_into(emitted[:count], order, spare)
+    for k in range(count):
+        waiting[k] = held[order[k]]
+    return count
 
 
 @njit(inline="always")
@@ -923,25 +928,20 @@ def _velocity_bounds(kin, n):
 
 @njit
 def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
-          impact_log, collision_log, trajectory_log, trajectory_shots, sizes):
+          impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch):
     """Move the n shots in flight on straight paths over the step that starts at t_step,
-    resolving every contact in time order. Returns the (possibly grown) queue."""
+    resolving every contact in time order. Returns the (possibly grown) queue. scratch: its
+    working arrays (Scratch, new_scratch), for at least n rows."""
     times, ints, size = queue
     start_time = 0.0
     released = False
-    no_cells = np.empty(0, np.int64)
-    cells = (no_cells, no_cells, no_cells, np.ones(3, np.int64))
-    fast = np.empty(n, np.int64)
-    rows = n if contacts is not None else 0
-    boxes = np.empty((6, rows))
-    gaps = np.empty(rows)  # schedule's
-    near = np.empty(2 * rows, np.int64)  # release's
-    nearby = np.empty(rows, np.int64)  # the every-pair search's shots near the spots
-    listed = np.zeros(rows, np.bool_)
+    (boxes, gaps, near, nearby, listed, fast, order, spare, held, emitted, waiting, leaving,
+     no_cells, cell_of, start, dims) = scratch
+    cells = (no_cells, no_cells, no_cells, dims)
     count_nearby = 0
-    waiting = waiting_in_order(tag, n)  # the shots waiting at the nozzle at the drift's start
+    waiting = waiting[:waiting_in_order(tag, n, held, emitted, order, spare, waiting)]  # the
+    # shots waiting at the nozzle at the drift's start
     spots = spots_box(kin, waiting, p.radius)
-    leaving = np.empty(1, np.int64)  # the shot of a RELEASE event, for release
     while True:
         size[0] = 0
         # A pair can only meet within the rest of the drift if, on every axis k, its centres
@@ -1002,8 +1002,9 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
         queue = (times, ints, size)
         if all_pairs:  # one cell holding every shot, in the order of the boxes' x_lo, for
             # schedule's first pass (release, before it, looks at the boxes, not the cells)
-            cells = (np.zeros(n, np.int64), stable_argsort(boxes[0]), np.array([0, n]),
-                     np.ones(3, np.int64))
+            stable_argsort_into(boxes[0, :n], order, spare)
+            start[1] = n
+            cells = (cell_of[:n], order[:n], start, dims)
         schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, queue,
                  np.bool_(True), fast, n_fast, grid, sizes)
         if size[1]:  # the queue overflowed: grow it and schedule again
@@ -1102,11 +1103,18 @@ def stable_argsort(key):
     """The permutation that sorts key, equal keys in their given order: np.argsort(key,
     kind="mergesort")'s, by a bottom-up merge sort, which compiles in a fraction of the CPU time
     of numba's generic sorts (1.5 s for mergesort, 2 s more for the default quicksort)."""
+    order = np.empty(key.size, np.int64)
+    stable_argsort_into(key, order, np.empty(key.size, np.int64))
+    return order
+
+
+@njit_borrowing
+def stable_argsort_into(key, order, spare):
+    """stable_argsort into order[:key.size], without allocating (spare: as much room)."""
     n = key.size
-    order = np.empty(n, np.int64)
-    spare = np.empty(n, np.int64)
+    into = order
     for i in range(n):
-        order[i] = i
+        into[i] = i
     width = 1
     while width < n:
         for lo in range(0, n, 2 * width):
@@ -1114,15 +1122,17 @@ def stable_argsort(key):
             hi = min(lo + 2 * width, n)
             a, b = lo, mid
             for k in range(lo, hi):  # the left run's element first among equals: stable
-                if b >= hi or (a < mid and key[order[a]] <= key[order[b]]):
-                    spare[k] = order[a]
+                if b >= hi or (a < mid and key[into[a]] <= key[into[b]]):
+                    spare[k] = into[a]
                     a += 1
                 else:
-                    spare[k] = order[b]
+                    spare[k] = into[b]
                     b += 1
-        order, spare = spare, order
+        into, spare = spare, into
         width *= 2
-    return order
+    if into is not order:  # (an odd number of passes)
+        for i in range(n):
+            order[i] = into[i]
 
 
 @njit
@@ -1157,6 +1167,18 @@ def reorder(kin, tag, n, box, sizes):
 
 
 @njit
+def new_scratch(capacity):
+    """drift's Scratch for up to capacity shots in flight."""
+    return Scratch(np.empty((6, capacity)), np.empty(capacity), np.empty(2 * capacity, np.int64),
+                   np.empty(capacity, np.int64), np.zeros(capacity, np.bool_),
+                   np.empty(capacity, np.int64), np.empty(capacity, np.int64),
+                   np.empty(capacity, np.int64), np.empty(capacity, np.int64),
+                   np.empty(capacity, np.int64), np.empty(capacity, np.int64),
+                   np.empty(1, np.int64), np.empty(0, np.int64), np.zeros(capacity, np.int64),
+                   np.array([0, 0]), np.ones(3, np.int64))
+
+
+@njit
 def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, counters, hist,
         ranges, impact_log, collision_log, trajectory_log, trajectory_shots, trajectory_stride,
         sizes):
@@ -1165,6 +1187,7 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
     kin, tag, clock = s.kin, s.tag, s.clock
     h = p.step
     capacity = kin.shape[0]
+    scratch = new_scratch(capacity)
     n_inj = inj_times.size
     code = DONE
     while True:
@@ -1210,7 +1233,8 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
         if contacts is not None and n > 1 and int(clock[STEP]) % REORDER_EVERY == 0:
             reorder(kin, tag, n, REORDER_BOX_RADII * p.radius, sizes)
         queue = drift(kin, tag, n, h, t, p, flow, drag, contacts, queue, counters, hist, ranges,
-                      impact_log, collision_log, trajectory_log, trajectory_shots, sizes)
+                      impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
+                      scratch)
         t += h
         clock[T] = t
         clock[STEP] += 1.0
