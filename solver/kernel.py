@@ -181,10 +181,11 @@ def air_at(x, y, z, p, flow, drag):
                 fx = math.copysign(ur * p.centreline_velocity, x)
             return fx, fy, fz
         r = math.sqrt(x * x + y * y)
+        per_r = p.centreline_velocity / r  # (beside the lookup: no division after it)
         ur, uz = interpolate(flow, r * p.inv_flow_length, z * p.inv_flow_length)
         fz = uz * p.centreline_velocity
         if r > 0.0:
-            scale = ur * p.centreline_velocity / r
+            scale = ur * per_r
             fx = scale * x
             fy = scale * y
     return fx, fy, fz
