@@ -1,7 +1,8 @@
 """Shots leaving the nozzle: the paper's four assumptions and the emission rate (PHYSICS.md).
 
-Numpy, seeded from the scene. Each random quantity has its own child stream of the scene seed, so
-sampling the shots in chunks of any size gives the same shots as sampling them all at once.
+Numpy draws the random numbers, seeded from the scene, and two small numba functions turn them
+into shots. Each random quantity has its own child stream of the scene seed, so sampling the
+shots in chunks of any size gives the same shots as sampling them all at once.
 """
 
 from __future__ import annotations
