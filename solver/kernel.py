@@ -100,7 +100,8 @@ State = namedtuple("State", ["kin", "tag", "clock"])
 # made per drift, their allocations and frees were about a tenth of a 2D reference scene's
 # kernel (boxes: the swept boxes; gaps: schedule's; near, nearby, listed: release's and its
 # list; fast: the fast shots' rows; order, spare: stable_argsort_into's; held, emitted, waiting:
-# waiting_in_order's; no_cells, cell_of, start, dims: the every-pair search's one cell)
+# waiting_in_order's; leaving: a RELEASE event's row, for release; no_cells, cell_of, start,
+# dims: the every-pair search's one cell)
 Scratch = namedtuple("Scratch", ["boxes", "gaps", "near", "nearby", "listed", "fast", "order",
                                  "spare", "held", "emitted", "waiting", "leaving", "no_cells",
                                  "cell_of", "start", "dims"])
@@ -181,11 +182,10 @@ def air_at(x, y, z, p, flow, drag):
                 fx = math.copysign(ur * p.centreline_velocity, x)
             return fx, fy, fz
         r = math.sqrt(x * x + y * y)
-        per_r = p.centreline_velocity / r  # (beside the lookup: no division after it)
         ur, uz = interpolate(flow, r * p.inv_flow_length, z * p.inv_flow_length)
         fz = uz * p.centreline_velocity
-        if r > 0.0:
-            scale = ur * per_r
+        if r > 0.0:  # (W_c / r does not wait for the lookup: no division after it)
+            scale = ur * (p.centreline_velocity / r)
             fx = scale * x
             fy = scale * y
     return fx, fy, fz
