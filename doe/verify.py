@@ -385,7 +385,7 @@ CORNER_LEVELS = {"d": ("shot", "diameter_mm", (0.5, 3.35)),
 TOLERANCES = (1e-4, 3e-4, 1e-3)
 CALIBRATION_STEPS_US = (100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0, 6400.0)
 # the corners closest to their tolerance (fast small shots; large slow ones at the step's cap)
-BINDING_CORNERS = ("d 0.5, D 6.4, H 60, C_R 0.9, v 47.78", "d 0.5, D 15.9, H 60, C_R 0.9, v 47.78",
+BINDING_CORNERS = ("d 0.5, D 15.9, H 60, C_R 0.9, v 7.78", "d 0.5, D 15.9, H 60, C_R 0.9, v 47.78",
                    "d 3.35, D 6.4, H 60, C_R 0.1, v 7.78")
 
 
@@ -841,7 +841,7 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
           "worst relative error (headline metrics)", series, marks)
     md += ["## The default step: `solver.tolerance` at Table 2's corners", "",
            "Unless `solver.step_us` is given, the step is a fraction (module `solver.step`) of the "
-           "shot's drag time for the tolerance (capped at 2 ms). Per dimension and tolerance: "
+           "shot's drag time, capped, both scaled by the tolerance. Per dimension and tolerance: "
            "the worst corner's headline error against a 2.5 us kdk run (collisions off) over "
            "the tolerance (at most 1 where the rule holds), the steps chosen, and the run "
            "time of all the corners with collisions on.", "",
@@ -1344,7 +1344,7 @@ def _scene_check(kind: str, result) -> tuple[bool, str]:
         both = a.index.intersection(b.index)
         mirror = float(max((a.x[both] + b.x[both]).abs().max(),
                            (a.z[both] - b.z[both]).abs().max()))
-        ok = ok and len(both) >= 3 and mirror < 1e-12  # (3: at the default 2 ms step)
+        ok = ok and len(both) >= 3 and mirror < 1e-12  # (3: at the default 2.5 ms step)
         return ok, (f"{len(c)} collision at x = {c.x.iloc[0]:.2e} m with mirrored incoming "
                     f"velocities, exchanged to {swap:.1e} relative; the paths mirror to "
                     f"{mirror:.1e} m over {len(both)} steps")

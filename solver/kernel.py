@@ -94,6 +94,7 @@ SHOT, RESTING, HELD, IMPACTS, VERSION, FAST = range(6)
 TAG_COLUMNS = 6
 WAITING, LEAVING = 1, 2  # the held column's values
 NO_VELOCITIES = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # a pair's, where shot_collision books none
+NO_POINT = (0.0, 0.0, 0.0)  # the contact point of a pair shot_collision does not touch
 RELEASE = -2  # the partner of a queued event at which a LEAVING shot leaves (-1: the plate)
 State = namedtuple("State", ["kin", "tag", "clock"])
 # drift's working arrays, made once per kernel.run call with a row (or two) per state row:
@@ -411,6 +412,20 @@ def advance(kin, i, t):
 
 
 @njit(inline="always")
+def on_parabola(kin, i, t, h, p):
+    """Where shot i is at drift time t on the parabola its kick implies, not on the straight
+    chord it drifts along: the positions a contact reports. kdk's drift from the sync point s
+    at v_s + a (h - s) / 2 leaves the parabola x_s + v_s (t - s) + a (t - s)^2 / 2 by
+    a (t - s)(h - t) / 2 mid-step, a second-order error in where the shot meets the plate or
+    another shot, now third order; the shots still move on the chords, so every contact stays
+    exact (PHYSICS.md, "Contacts"). Euler's drift reports its chord."""
+    if p.order != 2:
+        return kin[i, X], kin[i, Y], kin[i, Z]
+    q = 0.5 * (t - kin[i, SYNC]) * (h - t)
+    return kin[i, X] - q * kin[i, AX], kin[i, Y] - q * kin[i, AY], kin[i, Z] - q * kin[i, AZ]
+
+
+@njit(inline="always")
 def sweep_box(kin, boxes, k, h, radius):
     """Column k of boxes: the box that shot k's sphere (of the given radius) sweeps on its
     straight path over the rest of the drift, (x_lo, x_hi, y_lo, y_hi, z_lo, z_hi); empty for a
@@ -610,10 +625,13 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, queue, l
 
 @njit_borrowing
 def plate_impact(kin, tag, i, p, counters, hist, ranges, sizes):
-    """Shot i reaches the plate: restitution, or rest below the rebound speed. Returns what an
-    impact log keeps: whether it was an impact (a touch is not), the normal velocity just
-    before, the incident and absorbed energies, whether it was the shot's first and whether it
-    rests now (drift logs it: the function is the same with and without the log)."""
+    """Shot i reaches the plate (at its drift time kin[i, LOCAL_TIME], after to_instant):
+    restitution, or rest below the rebound speed. Returns what an impact log keeps: whether it
+    was an impact (a touch is not), where (x, y on the parabola: on_parabola), the normal
+    velocity just before, the incident and absorbed energies, whether it was the shot's first
+    and whether it rests now (drift logs it: the function is the same with and without the
+    log)."""
+    x, y, _ = on_parabola(kin, i, kin[i, LOCAL_TIME], p.step, p)
     kin[i, Z] = radius_of(p, sizes, i)  # on the plate exactly: no centre below d/2 beyond round-off
     mass = mass_of(p, sizes, i)
     vz = kin[i, VZ]
@@ -621,7 +639,7 @@ def plate_impact(kin, tag, i, p, counters, hist, ranges, sizes):
     if vz >= 0.0:  # the straight drift dipped to the plate, the shot itself is already rising:
         kin[i, VZ] = 0.0  # a touch, not an impact; it lifts off at the next kick
         tag[i, RESTING] = 1
-        return False, vz, 0.0, 0.0, False, True
+        return False, x, y, vz, 0.0, 0.0, False, True
     first = tag[i, IMPACTS] == 0
     rebound = -p.restitution * vz
     rests = rebound < p.rest_speed
@@ -632,13 +650,13 @@ def plate_impact(kin, tag, i, p, counters, hist, ranges, sizes):
     else:
         absorbed = 0.5 * mass * vz * vz * (1.0 - p.restitution * p.restitution)
         kin[i, VZ] = rebound
-    incident = M.record_impact(counters, hist, ranges, kin[i, X], kin[i, VX], kin[i, VY], vz,
-                               mass, absorbed, first, rests)
+    incident = M.record_impact(counters, hist, ranges, x, kin[i, VX], kin[i, VY], vz, mass,
+                               absorbed, first, rests)
     if sizes is not None:
         M.record_size_impact(sizes.counters, sizes.hist, ranges, sizes.of_row[i], vz, incident,
                              absorbed, first)
     tag[i, IMPACTS] += 1
-    return True, vz, incident, absorbed, first, rests
+    return True, x, y, vz, incident, absorbed, first, rests
 
 
 @njit_borrowing
@@ -654,25 +672,29 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
     A shot past the plate's edge has left the scene (the step's end removes it): it meets
     nothing, and waits where it is until then.
 
-    Returns what a collision log keeps: whether it was a collision, and the pair's
-    instantaneous velocities just before and just after it (drift logs it: the function is the
-    same with and without the log).
+    Returns what a collision log keeps: whether it was a collision, the contact point (midway
+    between the centres on their parabolas: on_parabola), and the pair's instantaneous
+    velocities just before and just after it (drift logs it: the function is the same with and
+    without the log).
     """
     if beyond_edge(kin[i, X], kin[i, Y], p) or beyond_edge(kin[j, X], kin[j, Y], p):
         for k in (i, j):
             if beyond_edge(kin[k, X], kin[k, Y], p):
                 kin[k, LOCAL_TIME] = h  # no more events this step (as a shot held at the nozzle)
             tag[k, VERSION] += 1  # the other one's queued events are re-found by schedule
-        return False, NO_VELOCITIES, NO_VELOCITIES
+        return False, NO_POINT, NO_VELOCITIES, NO_VELOCITIES
     dx = kin[j, X] - kin[i, X]
     dy = kin[j, Y] - kin[i, Y]
     dz = kin[j, Z] - kin[i, Z]
     dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dist == 0.0:  # coincident centres: no line of centres, nothing to exchange
-        return False, NO_VELOCITIES, NO_VELOCITIES
+        return False, NO_POINT, NO_VELOCITIES, NO_VELOCITIES
     nx, ny, nz = dx / dist, dy / dist, dz / dist
     air_i = to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
     air_j = to_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes)
+    xi, yi, zi = on_parabola(kin, i, t, h, p)  # (before from_instant moves the sync points)
+    xj, yj, zj = on_parabola(kin, j, t, h, p)
+    at = (0.5 * (xi + xj), 0.5 * (yi + yj), 0.5 * (zi + zj))
     vxi, vyi, vzi = kin[i, VX], kin[i, VY], kin[i, VZ]
     vxj, vyj, vzj = kin[j, VX], kin[j, VY], kin[j, VZ]
     approach = (vxi - vxj) * nx + (vyi - vyj) * ny + (vzi - vzj) * nz
@@ -682,8 +704,7 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
     if bounce:
         collide(kin, i, j, nx, ny, nz, mass_of(p, sizes, i), mass_of(p, sizes, j),
                 contacts.restitution, VX)
-        M.record_collision(counters, hist, ranges, 0.5 * (kin[i, X] + kin[j, X]),
-                           0.5 * (kin[i, Z] + kin[j, Z]), vzi, vzj)
+        M.record_collision(counters, hist, ranges, at[0], at[2], vzi, vzj)
         after = (kin[i, VX], kin[i, VY], kin[i, VZ], kin[j, VX], kin[j, VY], kin[j, VZ])
     from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes, air_i)
     from_instant(kin, tag, j, t, h, p, flow, drag, counters, sizes, air_j)
@@ -694,7 +715,7 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
         if kin[k, VZ] != 0.0:
             tag[k, RESTING] = 0
         tag[k, VERSION] += 1
-    return bounce, before, after
+    return bounce, at, before, after
 
 
 @njit_borrowing
@@ -1034,23 +1055,22 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                     log_releases(kin, tag, leaving, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
                 air = to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
-                impact, vz, incident, absorbed, first, rests = plate_impact(
+                impact, x, y, vz, incident, absorbed, first, rests = plate_impact(
                     kin, tag, i, p, counters, hist, ranges, sizes)
                 if impact_log is not None and impact:
-                    M.log_row(impact_log, (float(tag[i, SHOT]), t_step + t, kin[i, X], kin[i, Y],
-                                           kin[i, Z], kin[i, VX], kin[i, VY], vz, incident,
+                    M.log_row(impact_log, (float(tag[i, SHOT]), t_step + t, x, y, kin[i, Z],
+                                           kin[i, VX], kin[i, VY], vz, incident,
                                            absorbed, 1.0 if first else 0.0,
                                            1.0 if rests else 0.0))
                 from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes, air)
             elif contacts is not None:  # (a None test, so numba prunes it without contacts)
                 advance(kin, j, t)
-                bounce, before, after = shot_collision(kin, tag, i, j, t, h, p, flow, drag,
-                                                       contacts, counters, hist, ranges, sizes)
+                bounce, at, before, after = shot_collision(kin, tag, i, j, t, h, p, flow, drag,
+                                                           contacts, counters, hist, ranges,
+                                                           sizes)
                 if collision_log is not None and bounce:
-                    M.log_row(collision_log, (t_step + t, 0.5 * (kin[i, X] + kin[j, X]),
-                                              0.5 * (kin[i, Y] + kin[j, Y]),
-                                              0.5 * (kin[i, Z] + kin[j, Z]), float(tag[i, SHOT]),
-                                              float(tag[j, SHOT])))
+                    M.log_row(collision_log, (t_step + t, at[0], at[1], at[2],
+                                              float(tag[i, SHOT]), float(tag[j, SHOT])))
                     M.log_row(collision_log, before)
                     M.log_row(collision_log, after)
             for k in (i, j):

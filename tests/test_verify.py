@@ -299,14 +299,14 @@ def test_verify_stability_command(tmp_path, monkeypatch, capsys):
 
 
 def test_the_default_step_meets_its_tolerance_at_the_binding_corners():
-    # the corners nearest the rule's limit (fast small shots at 143 us, large slow ones at the
-    # 2 ms cap), 60 shots against 10 us runs, whose own error (5e-6 at the fast small corners)
-    # is below 2 % of the tolerance
+    # the corners nearest the rule's limit (fast small shots at 1.4 ms, slow small and large
+    # ones at the 2.5 ms cap), 60 shots against 10 us runs, whose own error (5e-6 at the fast
+    # small corners) is below 2 % of the tolerance
     corners = {k: v for k, v in verify.table2_corners().items() if k in verify.BINDING_CORNERS}
     table = verify.tolerance_check(corners, dimensions=(2,), tolerances=(3e-4, 1e-3), shots=60,
                                    reference_step_us=10.0, repeats=1)
     assert len(table) == 6 and (table.worst_per_tolerance <= 1.0).all(), table
-    # calibrated, not needlessly fine: the fast small corners use much of it (measured 0.6)
+    # calibrated, not needlessly fine: the small shots' corners use much of it
     fast = table[table.corner.str.startswith("d 0.5,")]
     assert (fast.worst_per_tolerance > 0.25).all(), table
 
