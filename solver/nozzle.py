@@ -1,6 +1,6 @@
 """Shots leaving the nozzle: the paper's four assumptions and the emission rate (PHYSICS.md).
 
-Numpy draws the random numbers, seeded from the scene, and two small numba functions turn them
+Numpy draws the random numbers, seeded from the scene, and a small numba function turns them
 into shots. Each random quantity has its own child stream of the scene seed, so sampling the
 shots in chunks of any size gives the same shots as sampling them all at once.
 """
@@ -45,7 +45,9 @@ def jet_parameters(scene: Scene) -> tuple[float, float]:
     return k, scene.exit_velocity / mean_exit_factor(k, scene.dimension)
 
 
-STREAMS = ("position", "azimuth", "angle", "jitter", "tilt_azimuth", "size")
+# each random quantity's child stream of the scene seed, by spawn key (fixed: a stream added
+# with a new key leaves the others; 1 and 4 were the 3D azimuths', now drawn with the position)
+STREAMS = {"position": 0, "angle": 2, "jitter": 3, "size": 5}
 
 
 @dataclass
@@ -61,13 +63,12 @@ class Nozzle:
         self.emitted = 0
 
     def _stream(self, name: str) -> np.random.Generator:
-        """The generator of one stream, made when first drawn from (a 2D scene without jitter
-        or sizes draws from half of them). Its seed is SeedSequence(seed).spawn(n)'s child at the
-        stream's index, made alone (children are fixed by index: a stream added at the end
-        leaves the others; spawning all six cost 40 us a run)."""
+        """The generator of one stream, made when first drawn from (a scene without jitter or
+        sizes draws from two). Its seed is SeedSequence(seed).spawn(n)'s child at the stream's
+        key, made alone (spawning them all cost 40 us a run; each costs 15)."""
         if name not in self._generators:
             self._generators[name] = np.random.default_rng(np.random.SeedSequence(
-                self.scene.seed, spawn_key=(STREAMS.index(name),)))
+                self.scene.seed, spawn_key=(STREAMS[name],)))
         return self._generators[name]
 
     def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -83,88 +84,67 @@ class Nozzle:
                 states = np.column_stack([states, s.initial_classes[first:first + count]])
             return np.zeros(count), states
         times = np.arange(first, first + count) / self.rate
-        # numpy draws the streams and takes the exp, sin and cos (its SIMD versions: numba's
-        # libm ones differ in the last bit); the arithmetic between them is two numba calls
-        # (numpy's fixed cost per call was most of the time on a few hundred shots)
-        u = self._stream("position").random(count)
-        # the tilt's Gaussians are drawn in pairs, one kept: the stream stays as it was, and
-        # so do the 2D shots
-        normal = self._stream("angle").standard_normal((count, 2))[:, 0]
-        if s.dimension == 2:
-            rho = 2.0 * u - 1.0  # signed exit position / R, uniform on the segment
-            radial = np.empty((0, 2))  # (rx, ry) = (sign(rho), 0): computed in _tilts
-            turn = radial
-        else:
-            rho = np.sqrt(u)  # uniform over the disk's area
-            phi = 2.0 * np.pi * self._stream("azimuth").random(count)
-            psi = 2.0 * np.pi * self._stream("tilt_azimuth").random(count)
-            radial = np.column_stack((np.cos(phi), np.sin(phi)))
-            turn = np.column_stack((np.cos(psi), np.sin(psi)))
-        speed = self.centreline_velocity * np.exp(-rho**2 / self.k)
-        if s.speed_jitter:  # (0: the stream is not drawn; no other stream depends on it)
-            speed *= 1.0 + s.speed_jitter * self._stream("jitter").standard_normal(count)
-        tilt = _tilts(rho, normal, radial, turn, s.divergence_edge, s.spread_edge)
-        theta = tilt[:, 2]
+        # numpy draws the streams, one numba call makes the shots of them (numpy's fixed cost per
+        # call was most of the time on a few hundred shots). A shot's draws are the same however
+        # the shots are chunked: (u, azimuth, tilt azimuth) rows in 3D; the tilt's Gaussians in
+        # pairs, one kept
+        uniform = self._stream("position").random(count if s.dimension == 2 else (count, 3))
+        normal = self._stream("angle").standard_normal((count, 2))
+        jitter = (self._stream("jitter").standard_normal(count) if s.speed_jitter
+                  else np.empty(0))  # (0: not drawn; no other stream depends on it)
         states = np.empty((count, 7 if s.sized else 6))
         if s.sized:  # each shot's class, by number: the classes' mass shares are their fractions
             states[:, 6] = self._stream("size").choice(len(s.diameters), size=count,
                                                        p=s.number_fractions)
-        _fill_states(states, rho, radial, speed, tilt, np.sin(theta), np.cos(theta),
-                     s.nozzle_radius, s.standoff)
+        uniform = uniform.reshape(count, 1 if s.dimension == 2 else 3)
+        _make_shots(states, uniform, normal, jitter, self.k, self.centreline_velocity,
+                    s.speed_jitter, s.divergence_edge, s.spread_edge, s.nozzle_radius, s.standoff)
         return times, states
 
 
 @njit
-def _tilts(rho, normal, radial, turn, divergence_edge, spread_edge):
-    """(count, 3): each shot's tilt away from the axis, (tilt_x, tilt_y, theta = its polar
-    angle). rho: the exit position over R (signed in 2D); radial: the radial unit vectors
-    (rx, ry) in 3D (empty in 2D: (sign(rho), 0)); turn: (cos, sin) of the random tilt's
-    azimuth about the radial direction (3D). The mean divergence and the random spread both grow
-    with |rho|; the random tilt's polar angle is |N(0, s)| in both dimensions (the 2D model's
-    Gaussian is its section), pointing radially outward or inward in 2D and at a uniform azimuth
-    about the radial direction in 3D: two Gaussian tilt axes would make it Rayleigh, 1.4x
-    wider."""
-    count = rho.size
-    out = np.empty((count, 3))
-    planar = radial.shape[0] == 0
-    for i in range(count):
-        spread = abs(rho[i])
+def _make_shots(states, uniform, normal, jitter, k, centreline_velocity, speed_jitter,
+                divergence_edge, spread_edge, radius, standoff):
+    """states[:, :6] = x, y, z, vx, vy, vz of the shots drawn as uniform ((count, 1) in 2D, the
+    exit position; (count, 3) in 3D, with the azimuths of the position and of the random tilt),
+    normal (count, 2): the random tilt's Gaussian in column 0, and jitter (count, or empty).
+
+    The exit position over R, rho, is uniform on the segment in 2D (signed) and over the disk's
+    area in 3D; the speed is the jet's Gaussian there, W_c exp(-rho^2 / k). The mean divergence
+    and the random spread both grow with |rho|; the random tilt's polar angle is |N(0, s)| in
+    both dimensions (the 2D model's Gaussian is its section), pointing radially outward or
+    inward in 2D and at a uniform azimuth about the radial direction in 3D: two Gaussian tilt
+    axes would make it Rayleigh, 1.4x wider."""
+    planar = uniform.shape[1] == 1
+    for i in range(states.shape[0]):
         if planar:
-            rx, ry = np.sign(rho[i]), 0.0
-            random_x, random_y = normal[i] * rx, normal[i] * ry
+            rho = 2.0 * uniform[i, 0] - 1.0
+            rx, ry = np.sign(rho), 0.0
+            random_x, random_y = normal[i, 0] * rx, 0.0
         else:
-            rx, ry = radial[i, 0], radial[i, 1]
-            size = abs(normal[i])
-            cos_psi, sin_psi = turn[i, 0], turn[i, 1]
-            random_x = size * (cos_psi * rx + sin_psi * -ry)
+            rho = math.sqrt(uniform[i, 0])
+            phi = 2.0 * math.pi * uniform[i, 1]
+            psi = 2.0 * math.pi * uniform[i, 2]
+            rx, ry = math.cos(phi), math.sin(phi)
+            size = abs(normal[i, 0])
+            cos_psi, sin_psi = math.cos(psi), math.sin(psi)
+            random_x = size * (cos_psi * rx - sin_psi * ry)
             random_y = size * (cos_psi * ry + sin_psi * rx)
+        speed = centreline_velocity * math.exp(-rho * rho / k)
+        if jitter.size > 0:
+            speed *= 1.0 + speed_jitter * jitter[i]
+        spread = abs(rho)
         mean_tilt, random_tilt = divergence_edge * spread, spread_edge * spread
         tilt_x = mean_tilt * rx + random_tilt * random_x
         tilt_y = mean_tilt * ry + random_tilt * random_y
-        out[i, 0] = tilt_x
-        out[i, 1] = tilt_y
-        out[i, 2] = math.hypot(tilt_x, tilt_y)
-    return out
-
-
-@njit
-def _fill_states(states, rho, radial, speed, tilt, sin_theta, cos_theta, radius, standoff):
-    """states[:, :6] = x, y, z, vx, vy, vz of the shots leaving at rho (over R; radial as in
-    _tilts) with the given speeds and tilts."""
-    planar = radial.shape[0] == 0
-    for i in range(rho.size):
-        lateral = speed[i] * sin_theta[i]
-        theta = tilt[i, 2]
-        if planar:
-            states[i, 0] = rho[i] * radius
-            states[i, 1] = 0.0
-        else:
-            states[i, 0] = rho[i] * radius * radial[i, 0]
-            states[i, 1] = rho[i] * radius * radial[i, 1]
+        theta = math.hypot(tilt_x, tilt_y)
+        lateral = speed * math.sin(theta)
+        states[i, 0] = spread * radius * rx
+        states[i, 1] = spread * radius * ry
         states[i, 2] = standoff
-        states[i, 3] = lateral * (tilt[i, 0] / theta) if theta > 0 else 0.0
-        states[i, 4] = lateral * (tilt[i, 1] / theta) if theta > 0 else 0.0
-        states[i, 5] = -speed[i] * cos_theta[i]
+        states[i, 3] = lateral * (tilt_x / theta) if theta > 0 else 0.0
+        states[i, 4] = lateral * (tilt_y / theta) if theta > 0 else 0.0
+        states[i, 5] = -speed * math.cos(theta)
 
 
 def _as_3d(rows: np.ndarray, dimension: int) -> np.ndarray:
