@@ -526,15 +526,22 @@ class FlowTable:
         return int(self.z.shape[0])
 
     def arrays(self) -> tuple:
-        """(nodes, r_max, z_min, z_max, grading, nr, nz): the argument of `interpolate`."""
+        """(nodes, r_max, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale,
+        inverse_grading): the argument of `interpolate`, with the constants its lookup would
+        otherwise divide by or exponentiate per call (no division on its chain but the log)."""
+        g = float(self.grading)
         return (
             self.nodes,
             float(self.r_max),
             float(self.z_min),
             float(self.z_max),
-            float(self.grading),
+            g,
             int(self.nr),
             int(self.nz),
+            (self.nr - 1) / float(self.r_max),
+            1.0 / (float(self.z_max) - float(self.z_min)),
+            math.expm1(g),
+            1.0 / g if g > 0.0 else 0.0,
         )
 
 
@@ -618,26 +625,28 @@ def build_flow_table(
 def interpolate(table: tuple, r: float, z: float) -> tuple[float, float]:
     """(u_r, u_z) in W_c units at (r, z) in nozzle radii: bilinear in (r, s) on the table.
 
-    table = FlowTable.arrays() = (nodes, r_max, z_min, z_max, grading, nr, nz): the
-    (nz, nr, 2) float64 array of (u_r, u_z), four floats, two ints. r is clamped to [0, r_max]
+    table = FlowTable.arrays(): the (nz, nr, 2) float64 array of (u_r, u_z), four floats,
+    two ints and four constants of the lookup. r is clamped to [0, r_max]
     (shots leave at the plate edge, so r > r_max is only met in their last step) and z to
     [z_min, z_max]. NaN reads a table edge instead of memory outside it. About 30 ns a call
     (random points); a node's two components side by side ran the kernel 3.6-4.8 % faster than two
     separate arrays (medians of 6 interleaved processes, Table 2 points and the reference scenes).
     """
-    nodes, r_max, z_min, z_max, grading, nr, nz = table
-    fr = r * ((nr - 1) / r_max)
+    nodes, _, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale, inverse_grading = (
+        table)
+    fr = r * r_scale
     if not fr < nr - 1:  # r >= r_max (or NaN): the value at r_max
         fr = nr - 1.0
     if not fr > 0.0:
         fr = 0.0
-    q = (z - z_min) / (z_max - z_min)
-    if not q < 1.0:
+    if not z < z_max:  # (z itself: z_max - z_min times z_scale may fall an ulp short of 1)
         q = 1.0
-    if not q > 0.0:
+    elif not z > z_min:  # (or NaN)
         q = 0.0
-    if grading > 0.0:  # log and exp (not log1p, expm1): LLVM intrinsics, hoisted out of loops
-        q = math.log(1.0 + q * (math.exp(grading) - 1.0)) / grading
+    else:
+        q = (z - z_min) * z_scale
+        if grading > 0.0:  # log (not log1p): an LLVM intrinsic
+            q = math.log(1.0 + q * grade_scale) * inverse_grading
     fs = q * (nz - 1)
     i = min(int(fr), nr - 2)
     j = min(int(fs), nz - 2)
