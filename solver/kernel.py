@@ -50,6 +50,7 @@ OUTLIER_SIGMAS = 3.0  # shots beyond this many rms from the mean velocity (on an
 # in flight (11 MB of state) the contact search otherwise waits on memory at every candidate
 REORDER_EVERY = 16
 REORDER_BOX_RADII = 16.0
+INSERTION_MOVES = 8  # per key, before stable_argsort_into turns from insertion to merging
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 MAX_SUBSTEPS = 32  # of path_velocity, per shot and step
 NO_AIR = (np.nan, np.nan, np.nan)  # to_instant's air, where it read none
@@ -1131,9 +1132,29 @@ def stable_argsort(key):
 
 @njit_borrowing
 def stable_argsort_into(key, order, spare):
-    """stable_argsort into order[:key.size], without allocating (spare: as much room)."""
+    """stable_argsort into order[:key.size], without allocating (spare: as much room).
+
+    First by insertion, which costs a move per inversion: the drift's boxes come in rows that
+    reorder keeps near x order, so few are out of place. Past INSERTION_MOVES moves per key it
+    gives up for the merge sort, whose cost does not depend on the order. Both are stable, so
+    they give the same permutation."""
     n = key.size
     into = order
+    for i in range(n):
+        into[i] = i
+    moves = 0
+    for i in range(1, n):
+        j = i
+        k = key[i]
+        while j > 0 and key[into[j - 1]] > k:  # (strictly: equal keys keep their order)
+            into[j] = into[j - 1]
+            j -= 1
+        into[j] = i
+        moves += i - j
+        if moves > INSERTION_MOVES * n:
+            break
+    if moves <= INSERTION_MOVES * n:
+        return
     for i in range(n):
         into[i] = i
     width = 1
