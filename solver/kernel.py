@@ -100,13 +100,13 @@ RELEASE = -2  # the partner of a queued event at which a LEAVING shot leaves (-1
 State = namedtuple("State", ["kin", "tag", "clock"])
 # drift's working arrays, made once per kernel.run call with a row (or two) per state row:
 # made per drift, their allocations and frees were about a tenth of a 2D reference scene's
-# kernel (boxes: the swept boxes; gaps: schedule's; near, nearby, listed: release's and its
-# list; fast: the fast shots' rows; order, spare: stable_argsort_into's; held, emitted, waiting:
-# waiting_in_order's; leaving: a RELEASE event's row, for release; no_cells, cell_of, start,
-# dims: the every-pair search's one cell)
-Scratch = namedtuple("Scratch", ["boxes", "gaps", "near", "nearby", "listed", "fast", "order",
-                                 "spare", "held", "emitted", "waiting", "leaving", "no_cells",
-                                 "cell_of", "start", "dims"])
+# kernel (boxes: the swept boxes; gaps, candidates: schedule's; near, nearby, listed:
+# release's and its list; fast: the fast shots' rows; order, spare: stable_argsort_into's;
+# held, emitted, waiting: waiting_in_order's; leaving: a RELEASE event's row, for release;
+# no_cells, cell_of, start, dims: the every-pair search's one cell)
+Scratch = namedtuple("Scratch", ["boxes", "gaps", "candidates", "near", "nearby", "listed",
+                                 "fast", "order", "spare", "held", "emitted", "waiting",
+                                 "leaving", "no_cells", "cell_of", "start", "dims"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
@@ -533,11 +533,11 @@ def queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size):
 
 
 @njit_borrowing
-def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, queue, later_only,
-             fast, n_fast, grid, sizes):
+def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, candidates, queue,
+             later_only, fast, n_fast, grid, sizes):
     """Queue the next plate contact of shots first..last-1, and their contacts with other shots,
-    within the drift. later_only: the initial pass, which queues each pair once. gaps: room for
-    a box gap per shot.
+    within the drift. later_only: the initial pass, which queues each pair once. gaps,
+    candidates: room for a box gap and a row per shot.
 
     Bulk shots look one cell around; a fast shot looks as far as its bound and the fastest
     shot's need, so it finds every partner it can meet, and its pairs are its own to queue. A
@@ -567,12 +567,17 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, queue, l
             continue
         box = (boxes[0, i], boxes[1, i], boxes[2, i], boxes[3, i], boxes[4, i], boxes[5, i])
         if sweep:  # all pairs (few shots in flight), each once at the start
+            meeting = 0
             for later in range(place + 1, order.size):
                 j = order[later]
                 if boxes[0, j] > box[1]:
                     break  # its box starts beyond i's on x, and so do all after it
-                if not boxes_apart(boxes, box, j) and kin[j, LOCAL_TIME] < h:  # (the lower
-                    # row as i, as a sweep in the rows' order books a pair: the same i and j)
+                candidates[meeting] = j  # (as below: without a branch on the boxes)
+                meeting += box_gap(boxes, box, j) <= 0.0
+            for q in range(meeting):
+                j = candidates[q]
+                if kin[j, LOCAL_TIME] < h:  # (the lower row as i, as a sweep in the rows'
+                    # order books a pair: the same i and j)
                     queue_pair(kin, tag, min(i, j), max(i, j), contact, sizes, h, times, ints,
                                size)
             continue
@@ -582,8 +587,14 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, queue, l
             # LLVM vectorises, then the few that meet
             for j in range(order.size):
                 gaps[j] = box_gap(boxes, box, j)
-            for j in range(order.size):
-                if not (gaps[j] > 0.0 or j == i or kin[j, LOCAL_TIME] >= h):
+            meeting = 0
+            for j in range(order.size):  # the rows whose boxes meet i's, without a branch: a
+                # branch on each mispredicts at every one that meets
+                candidates[meeting] = j
+                meeting += gaps[j] <= 0.0
+            for q in range(meeting):
+                j = candidates[q]
+                if not (j == i or kin[j, LOCAL_TIME] >= h):
                     queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size)
             continue
         i_fast = tag[i, FAST]
@@ -958,8 +969,8 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     times, ints, size = queue
     start_time = 0.0
     released = False
-    (boxes, gaps, near, nearby, listed, fast, order, spare, held, emitted, waiting, leaving,
-     no_cells, cell_of, start, dims) = scratch
+    (boxes, gaps, candidates, near, nearby, listed, fast, order, spare, held, emitted, waiting,
+     leaving, no_cells, cell_of, start, dims) = scratch
     cells = (no_cells, no_cells, no_cells, dims)
     count_nearby = 0
     waiting = waiting[:waiting_in_order(tag, n, held, emitted, order, spare, waiting)]  # the
@@ -1028,7 +1039,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             stable_argsort_into(boxes[0, :n], order, spare)
             start[1] = n
             cells = (cell_of[:n], order[:n], start, dims)
-        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, queue,
+        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, candidates, queue,
                  np.bool_(True), fast, n_fast, grid, sizes)
         if size[1]:  # the queue overflowed: grow it and schedule again
             times, ints = grow(times, ints)
@@ -1102,7 +1113,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                         listed[k] = True
                         nearby[count_nearby] = k
                         count_nearby += 1
-                schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, gaps, queue,
+                schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, gaps, candidates, queue,
                          np.bool_(False), fast, n_fast, grid, sizes)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
                 restart = t
@@ -1211,7 +1222,8 @@ def reorder(kin, tag, n, box, sizes):
 @njit
 def new_scratch(capacity):
     """drift's Scratch for up to capacity shots in flight."""
-    return Scratch(np.empty((6, capacity)), np.empty(capacity), np.empty(2 * capacity, np.int64),
+    return Scratch(np.empty((6, capacity)), np.empty(capacity), np.empty(capacity, np.int64),
+                   np.empty(2 * capacity, np.int64),
                    np.empty(capacity, np.int64), np.zeros(capacity, np.bool_),
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),

@@ -57,7 +57,7 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
     times, ints, _ = k.queue
     return {
         "kick": (kin, tag, i, i, x, np.bool_(True), p, flow, drag, counters, sizes),
-        "schedule": (kin, tag, i, i, x, p, contacts, cells, boxes, gaps, k.queue,
+        "schedule": (kin, tag, i, i, x, p, contacts, cells, boxes, gaps, rows, k.queue,
                      np.bool_(True), rows, i, grid, sizes),
         "release": (kin, tag, i, x, p, flow, drag, contacts, cells, boxes, rows, i, grid,
                     (x, x, x), counters, sizes, rows, rows, i, rows),
