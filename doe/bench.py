@@ -62,6 +62,9 @@ PLATE_HALF_WIDTH_MAX_M = 10.0  # the scene schema's limit (plate.half_width_mm)
 SHOTS_PER_S_TARGET = {2: 3e5, 3: 2e5}  # per core, the reference scene at its defaults (issue 17)
 LARGE_SHOTS = (10_000, 100_000, 1_000_000)
 LARGE_TARGET_S = 5.0  # a 3D blast of 1e6 shots at 5 kg/min on one core (issue 17)
+DENSE_JET = {"nozzle": {"mass_flow_kg_min": 50.0, "diameter_mm": 30.0},
+             "plate": {"half_width_mm": 300.0}}  # ten times Table 1's flow, an exit that passes it
+DENSE_SHOTS = (10_000, 100_000)
 SOBOL_TARGET_S = 600.0
 STUDY_RATIO_TARGET = 1.8
 INTERLEAVED_REPEATS = 41  # runs per median of the scene and switches parts: a run is a few ms
@@ -869,50 +872,62 @@ def baseline_part(shots: int = 20, repeats: int = 9, solver_shots: int = 250,
 # --------------------------------------------------------------------------------------------
 
 
-def large_scene(shots: int, events: bool = False) -> dict:
-    """Table 1 in 3D (5 kg/min of 1.18 mm shot) with `shots` shots; events only when asked."""
-    return _with({"dimension": 3, "shots": int(shots), "seed": 1}, outputs={"events": events})
+def large_scene(shots: int, events: bool = False, dense: bool = False) -> dict:
+    """Table 1 in 3D (5 kg/min of 1.18 mm shot) with `shots` shots; events only when asked.
+    dense: the DENSE_JET, ten times the mass flow on a wider nozzle and plate."""
+    scene = _with({"dimension": 3, "shots": int(shots), "seed": 1}, outputs={"events": events})
+    return _with(scene, **DENSE_JET) if dense else scene
 
 
 def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
-               timeout: float = 1800.0) -> Section:
+               timeout: float = 1800.0, dense_shots: Sequence[int] = DENSE_SHOTS) -> Section:
     """Wall time and peak memory of 3D Table 1 scenes of growing size, each in a fresh process
-    (after a warm-up run of the same specialisation); events off, and on for the middle size."""
+    (after a warm-up run of the same specialisation); events off, and on for the middle size;
+    then the dense jet's (DENSE_JET) at dense_shots."""
     rows = []
-    cases = [(n, False) for n in shots]
+    cases = [(n, False, False) for n in shots]
     if len(shots) > 1:
-        cases.append((shots[len(shots) // 2], True))
-    for n, events in cases:
-        scene = large_scene(n, events)
-        warm = large_scene(10, events)
+        cases.append((shots[len(shots) // 2], True, False))
+    cases += [(n, False, True) for n in dense_shots]
+    for n, events, dense in cases:
+        scene = large_scene(n, events, dense)
+        warm = large_scene(10, events, dense)
         results = []
         for _ in range(repeats if n < max(shots) or repeats < 3 else max(2, repeats - 1)):
             got, finished = _python_child("memory", {"scene": scene, "warm": warm}, timeout)
             if not got:
                 break
             results.append(got[0])
+        jet = "dense" if dense else "Table 1"
         if not results:
-            rows.append({"shots": n, "events": events, "timed_out_s": timeout})
+            rows.append({"jet": jet, "shots": n, "events": events, "timed_out_s": timeout})
             continue
         med = {key: statistics.median(r[key] for r in results)
                for key in ("total_s", "kernel_s", "peak_rss_mb", "rss_before_mb")}
-        rows.append({"shots": n, "events": events, **med, "repeats": len(results),
+        first = results[0]
+        rows.append({"jet": jet, "shots": n, "events": events, **med, "repeats": len(results),
                      "shots_per_s": n / med["total_s"],
-                     "shot_steps_per_s": results[0]["shot_steps"] / med["kernel_s"],
-                     "status": results[0]["status"], "totals": [r["total_s"] for r in results],
-                     "shot_collisions": results[0]["shot_collisions"]})
+                     "shot_steps_per_s": first["shot_steps"] / med["kernel_s"],
+                     "in_flight": first["shot_steps"] / max(first["steps"], 1.0),
+                     "ns_per_shot_step": med["kernel_s"] / max(first["shot_steps"], 1.0) * 1e9,
+                     "collisions_per_shot_step": first["shot_collisions"]
+                     / max(first["shot_steps"], 1.0),
+                     "status": first["status"], "totals": [r["total_s"] for r in results],
+                     "shot_collisions": first["shot_collisions"]})
     table = []
     for r in rows:
         if "timed_out_s" in r:
-            table.append([f"{r['shots']:.0e}", "on" if r["events"] else "off",
-                          f"> {r['timed_out_s']:.0f} s", "-", "-", "-", "-"])
+            table.append([r["jet"], f"{r['shots']:.0e}", "on" if r["events"] else "off",
+                          f"> {r['timed_out_s']:.0f} s"] + ["-"] * 7)
             continue
-        table.append([f"{r['shots']:.0e}", "on" if r["events"] else "off",
+        table.append([r["jet"], f"{r['shots']:.0e}", "on" if r["events"] else "off",
                       f"{r['total_s']:.1f} s", f"{r['shots_per_s']:.3g}",
+                      f"{r['in_flight']:.0f}", f"{r['ns_per_shot_step']:.0f}",
+                      f"{r['collisions_per_shot_step']:.3f}",
                       f"{r['rss_before_mb']:.0f} MB", f"{r['peak_rss_mb']:.0f} MB",
                       r["repeats"]])
     million = [r for r in rows if r["shots"] == max(shots) and not r["events"]
-               and "total_s" in r]
+               and r["jet"] == "Table 1" and "total_s" in r]
     verdict = ""
     if million:
         m = million[0]
@@ -925,10 +940,17 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         "histograms on, per-shot events off unless marked; each scene in a fresh process after "
         "a warm-up run; wall time of simulate() and the process's peak resident memory "
         "(VmHWM on Linux, else getrusage ru_maxrss), before the scene (after import and "
-        "warm-up) and at the end. Medians of the runs in the last column.",
+        "warm-up) and at the end. Medians of the runs in the last column. The dense jet: ten "
+        f"times the mass flow ({DENSE_JET['nozzle']['mass_flow_kg_min']:g} kg/min) from a "
+        f"{DENSE_JET['nozzle']['diameter_mm']:g} mm nozzle onto a plate "
+        f"{2 * DENSE_JET['plate']['half_width_mm']:g} mm wide, so that the exit passes it; its "
+        "cost per shot-step, against Table 1's, shows how the contact search scales with the "
+        "shots in flight (the every-pair search, which the jet's step-long swept boxes choose "
+        "over the cells, costs O(shots in flight) per contact).",
         "",
-        _table(["shots", "events", "time per scene", "shots/s", "peak RSS before the scene",
-                "peak RSS after", "runs"], table),
+        _table(["jet", "shots", "events", "time per scene", "shots/s", "mean in flight",
+                "ns per shot-step (kernel)", "collisions per shot-step",
+                "peak RSS before the scene", "peak RSS after", "runs"], table),
         "",
         verdict,
     ])

@@ -226,7 +226,8 @@ def substep_kicked(x, y, z, vx, vy, vz, h, p, flow, drag, diameter):
     a second drag law per kick, moved the impact metrics by at most 3e-7 relative (the
     reference scenes and Table 2's worst corner, collisions off), a thousandth of the default
     tolerance, and `peen-doe verify convergence`'s worst corners not at all (0.58 and 0.521 of
-    it): the air's change along the path, which the substeps are for, is in the positions."""
+    it, at the step rule of then): the air's change along the path, which the substeps are for,
+    is in the positions."""
     wx, wy, wz, rate, reynolds = slip_and_rate(x, y, z, vx, vy, vz, p, flow, drag, diameter)
     return kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter, False)
 

@@ -59,10 +59,11 @@ def test_study_part(monkeypatch):
 
 
 def test_large_part():
-    large = bench.large_part(shots=(20, 40), repeats=1)
-    assert [(r["shots"], r["events"]) for r in large.rows] == [(20, False), (40, False),
-                                                               (40, True)]
-    assert all(r["peak_rss_mb"] > 0 for r in large.rows)
+    large = bench.large_part(shots=(20, 40), repeats=1, dense_shots=(30,))
+    assert [(r["jet"], r["shots"], r["events"]) for r in large.rows] == [
+        ("Table 1", 20, False), ("Table 1", 40, False), ("Table 1", 40, True),
+        ("dense", 30, False)]
+    assert all(r["peak_rss_mb"] > 0 and r["in_flight"] > 0 for r in large.rows)
 
 
 def test_sobol_part():
