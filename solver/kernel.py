@@ -420,7 +420,7 @@ def on_parabola(kin, i, t, h, p):
     at v_s + a (h - s) / 2 leaves the parabola x_s + v_s (t - s) + a (t - s)^2 / 2 by
     a (t - s)(h - t) / 2 mid-step, a second-order error in where the shot meets the plate or
     another shot, now third order; the shots still move on the chords, so every contact stays
-    exact (PHYSICS.md, "Contacts"). Euler's drift reports its chord."""
+    exact (PHYSICS.md, "Time integration"). Euler's drift reports its chord."""
     if p.order != 2:
         return kin[i, X], kin[i, Y], kin[i, Z]
     q = 0.5 * (t - kin[i, SYNC]) * (h - t)

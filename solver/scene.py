@@ -185,8 +185,8 @@ class Plausible:
 # Sources: SAE J444 (cast shot S70-S930, 0.18-2.8 mm) and J1173 (cut wire), glass and ceramic
 # beads down to about 0.1 mm; air-blast nozzles of 3-20 mm bore at 50-300 mm stand-off and
 # 1-20 kg/min (Table 2 of the paper spans 6.4-15.9 mm, 60-180 mm, 8-48 m/s); default steps of
-# 0.7-5.6 ms at Table 2's corners, verify's finest 2.5 us. Each bound sits well inside the gap between the practice
-# and its x1000 (or kg/s: x60) slip.
+# 0.7-5.6 ms at Table 2's corners, verify's finest 2.5 us. Each bound sits well inside the gap
+# between the practice and its x1000 (or kg/s: x60) slip.
 PLAUSIBLE: dict[str, Plausible] = {
     "shot.diameter_mm": Plausible(0.05, None, "shot peening media are 0.1-6 mm", "metres"),
     "shot.density_kg_m3": Plausible(
