@@ -18,7 +18,8 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
   Matlab approach), the air from the series and from the solver's own table, side by side with
   the solver.
 * ``large`` (opt-in, minutes): a 3D scene of 1e6 shots at Table 1's 5 kg/min, and the peak
-  memory of 1e4, 1e5 and 1e6 shots.
+  memory of 1e4, 1e5 and 1e6 shots; a dense jet (ten times the flow) at 1e4 and 1e5 shots, its
+  cost per shot-step against the shots in flight.
 * ``sobol`` (opt-in, minutes): a 3072-run Sobol study over Table 2 (N = 256, second order).
 """
 
