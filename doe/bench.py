@@ -945,9 +945,10 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         f"times the mass flow ({DENSE_JET['nozzle']['mass_flow_kg_min']:g} kg/min) from a "
         f"{DENSE_JET['nozzle']['diameter_mm']:g} mm nozzle onto a plate "
         f"{2 * DENSE_JET['plate']['half_width_mm']:g} mm wide, so that the exit passes it; its "
-        "cost per shot-step, against Table 1's, shows how the contact search scales with the "
-        "shots in flight (the every-pair search, which the jet's step-long swept boxes choose "
-        "over the cells, costs O(shots in flight) per contact).",
+        "cost per shot-step, against Table 1's and at two sizes, shows how the contact search "
+        "scales with the shots in flight (the jet's swept boxes, a step's travel tall, make the "
+        "drift choose the every-pair search over the cells: after a contact it reads every "
+        "shot's box).",
         "",
         _table(["jet", "shots", "events", "time per scene", "shots/s", "mean in flight",
                 "ns per shot-step (kernel)", "collisions per shot-step",

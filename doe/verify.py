@@ -384,7 +384,8 @@ CORNER_LEVELS = {"d": ("shot", "diameter_mm", (0.5, 3.35)),
                  "v": ("nozzle", "exit_velocity_m_s", (7.78, 47.78))}
 TOLERANCES = (1e-4, 3e-4, 1e-3)
 CALIBRATION_STEPS_US = (100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0, 6400.0)
-# the corners closest to their tolerance (fast small shots; large slow ones at the step's cap)
+# the corners closest to their tolerance (fast small shots; slow ones, small and large, at the
+# step's cap)
 BINDING_CORNERS = ("d 0.5, D 15.9, H 60, C_R 0.9, v 7.78", "d 0.5, D 15.9, H 60, C_R 0.9, v 47.78",
                    "d 3.35, D 6.4, H 60, C_R 0.1, v 7.78")
 

@@ -1148,8 +1148,9 @@ def stable_argsort_into(key, order, spare):
 
     First by insertion, which costs a move per inversion: the drift's boxes come in rows that
     reorder keeps near x order, so few are out of place. Past INSERTION_MOVES moves per key it
-    gives up for the merge sort, whose cost does not depend on the order. Both are stable, so
-    they give the same permutation."""
+    gives up for the merge sort, whose cost does not depend on the order, from the rows as the
+    insertion left them (a sorted head, the rest as given: equal keys still in their order).
+    Both are stable, so they give the same permutation."""
     n = key.size
     into = order
     for i in range(n):
@@ -1167,8 +1168,6 @@ def stable_argsort_into(key, order, spare):
             break
     if moves <= INSERTION_MOVES * n:
         return
-    for i in range(n):
-        into[i] = i
     width = 1
     while width < n:
         for lo in range(0, n, 2 * width):
