@@ -69,6 +69,9 @@ DENSE_SHOTS = (10_000, 100_000)
 SOBOL_TARGET_S = 600.0
 STUDY_RATIO_TARGET = 1.8
 INTERLEAVED_REPEATS = 41  # runs per median of the scene and switches parts: a run is a few ms
+# the seeds the scene part pools beside the reference scene's own (its default, 1): a seed is a
+# draw of the nozzle, and the pooled figure says whether the reference draw's cost is typical
+POOLED_SEEDS = tuple(range(1, 9))
 
 
 def _with(scene: Mapping, **sections: Mapping) -> dict:
@@ -89,34 +92,44 @@ def _iqr(values: Sequence[float]) -> float:
     return q3 - q1
 
 
-def interleaved(scenes: Mapping[str, Mapping], repeats: int = 5) -> dict[str, dict]:
-    """Time simulate() on each scene, after one warm-up call each, interleaving the repeats.
+def interleaved(scenes: Mapping[str, Mapping | Sequence[Mapping]],
+                repeats: int = 5) -> dict[str, dict]:
+    """Time simulate() on each scene, after one warm-up call each, interleaving the repeats. A
+    label may name several scenes (the seeds of one scene): each repeat runs each of them, and
+    the label's figures pool them.
 
     Returns per label: medians of the total and kernel wall times, the spread of the totals
-    (interquartile range over the median: a shared machine's outliers do not set it),
-    the metrics of the last run and the derived rates (per core: one process, one thread).
+    (interquartile range over the median: a shared machine's outliers do not set it), the
+    metrics of the runs (means over a label's scenes) and the derived rates (per core: one
+    process, one thread).
     """
-    for scene in scenes.values():
-        simulate(scene)
-    totals = {label: [] for label in scenes}
-    kernels = {label: [] for label in scenes}
-    last = {}
+    groups = {label: [scene] if isinstance(scene, Mapping) else list(scene)
+              for label, scene in scenes.items()}
+    for group in groups.values():
+        for scene in group:
+            simulate(scene)
+    totals = {label: [] for label in groups}
+    kernels = {label: [] for label in groups}
+    metrics = {label: {} for label in groups}  # each scene's metrics, from its last run
     for _ in range(repeats):
-        for label, scene in scenes.items():
-            start = time.perf_counter()
-            result = simulate(scene)
-            totals[label].append(time.perf_counter() - start)
-            kernels[label].append(result.timings["kernel"])
-            last[label] = result
+        for label, group in groups.items():
+            for k, scene in enumerate(group):
+                start = time.perf_counter()
+                result = simulate(scene)
+                totals[label].append(time.perf_counter() - start)
+                kernels[label].append(result.timings["kernel"])
+                metrics[label][k] = result.metrics
     out = {}
-    for label in scenes:
+    for label in groups:
         total = statistics.median(totals[label])
         kernel = statistics.median(kernels[label])
-        m = last[label].metrics
+        m = {key: statistics.fmean(run[key] for run in metrics[label].values())
+             for key in ("shots", "steps", "shot_steps", "shot_collisions")}
         out[label] = {
             "seconds": total,
             "kernel_s": kernel,
             "spread": _iqr(totals[label]) / total,
+            "scenes": len(groups[label]),
             "shots": m["shots"],
             "steps": m["steps"],
             "shot_steps": m["shot_steps"],
@@ -292,6 +305,10 @@ def scene_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
                                                      outputs=events),
               "reference 3D, event tables on": _with({**REFERENCE_3D, "shots": shots},
                                                      outputs=events)}
+    seeds = f"seeds {POOLED_SEEDS[0]}-{POOLED_SEEDS[-1]} pooled"
+    for dimension, reference in ((2, REFERENCE), (3, REFERENCE_3D)):
+        scenes[f"reference {dimension}D, {seeds}"] = [
+            {**reference, "shots": shots, "seed": seed} for seed in POOLED_SEEDS]
     got = interleaved(scenes, repeats)
     rows, table = [], []
     for label, s in got.items():
@@ -303,6 +320,8 @@ def scene_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
     best2d = got["reference 2D (Table 1)"]["shots_per_s"]
     best3d = got["reference 3D (Table 1)"]["shots_per_s"]
     with_events = got["reference 2D, event tables on"]["shots_per_s"]
+    pooled2d = got[f"reference 2D, {seeds}"]["shots_per_s"]
+    pooled3d = got[f"reference 3D, {seeds}"]["shots_per_s"]
     body = "\n".join([
         f"Default accuracy (kdk, `solver.tolerance` {DEFAULT_TOLERANCE:g}: a step of "
         f"{load_scene(REFERENCE).step * 1e6:.0f} us in the reference scene, its error "
@@ -319,7 +338,11 @@ def scene_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
         f"{_verdict(best2d >= SHOTS_PER_S_TARGET[2])} ({best2d:.3g}, "
         f"{best2d / SHOTS_PER_S_TARGET[2]:.2f} of it); 3D {SHOTS_PER_S_TARGET[3]:.0e}, "
         f"{_verdict(best3d >= SHOTS_PER_S_TARGET[3])} ({best3d:.3g}, "
-        f"{best3d / SHOTS_PER_S_TARGET[3]:.2f} of it). With the event tables "
+        f"{best3d / SHOTS_PER_S_TARGET[3]:.2f} of it). The targets are on the reference scene's "
+        f"own seed, 1; over seeds {POOLED_SEEDS[0]}-{POOLED_SEEDS[-1]} (other draws of the same "
+        f"nozzle, each run in every repeat, medians pooled) 2D gives {pooled2d:.3g} shots/s "
+        f"({pooled2d / SHOTS_PER_S_TARGET[2]:.2f} of its target) and 3D {pooled3d:.3g} "
+        f"({pooled3d / SHOTS_PER_S_TARGET[3]:.2f}). With the event tables "
         f"(`outputs.events: true`) 2D gives {with_events:.3g} shots/s. 'time per scene' is the "
         f"whole simulate() call; 'kernel' is the time loop alone; 'outside the kernel' is the "
         f"scene check, the flow table (from its cache), the nozzle sampling and the result "
