@@ -10,6 +10,9 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
 * ``scene``: shots/s per core and particle-steps/s, reference scene 2D and 3D, default accuracy.
 * ``switches``: the reference scene with each physics piece or output switched off, the cost of
   one shot in flight per step, and the breakdown of where a shot-step's time goes.
+* ``floors``: the reference scene's work counted (air lookups, drag laws, pair tests, contact
+  searches, events) and the floor of each priced stage: its calls at the cost of each alone
+  (``doe.floors``).
 * ``scaling``: kernel cost per step against the shots in flight (clouds of 1e2 to 1e5 shots at
   the reference jet's density), with and without shot-shot collisions; log-log slope.
 * ``study``: a 40-run study of the reference scene on 1 and 2 workers.
@@ -48,8 +51,9 @@ from solver.step import DEFAULT_TOLERANCE
 
 REFERENCE = {"dimension": 2, "shots": 250, "seed": 1}
 REFERENCE_3D = {**REFERENCE, "dimension": 3}
-PARTS = ("scene", "switches", "scaling", "study", "warmup", "baseline", "large", "sobol")
-DEFAULT_PARTS = ("scene", "switches", "scaling", "study", "warmup", "baseline")
+PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline", "large",
+         "sobol")
+DEFAULT_PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline")
 OPT_IN = ("large", "sobol")
 SCALING_TARGETS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
 SCALING_TIME_S = 0.004  # simulated time of a scaling run: 20 steps, the cloud falls ~110 mm
@@ -427,6 +431,46 @@ def switches_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Secti
         f"{full['in_flight']:.0f} shots in flight.",
     ])
     return Section("switches", "What each piece costs (switches) and where the time goes",
+                   body, rows)
+
+
+def floors_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
+    """The reference scenes' work, counted, and the floor of each priced stage (doe.floors)."""
+    from doe import floors
+
+    scenes = {f"reference {d}D": {**r, "shots": shots} for d, r in ((2, REFERENCE),
+                                                                      (3, REFERENCE_3D))}
+    got = interleaved(scenes, repeats)
+    rows, parts = [], []
+    for label, scene in scenes.items():
+        kernel = got[label]["ns_per_shot_step"]
+        stages = floors.floors(scene, kernel, repeats=7)
+        rows += [{"scene": label, "kernel_ns_per_shot_step": kernel, **r} for r in stages]
+
+        def cell(value, form):
+            return "" if value is None else format(value, form)
+
+        parts += [f"**{label}**: the kernel {kernel:.0f} ns per shot-step "
+                  f"({stages[0]['shot_steps']:.0f} shot-steps), median of {repeats} runs.", "",
+                  _table(["stage", "calls", "per shot-step", "ns per call alone",
+                          "chained", "floor, ns per shot-step", "chained", "of the kernel"],
+                         [[r["stage"], cell(r.get("calls"), ".0f"),
+                           cell(r.get("per_shot_step"), ".2f"),
+                           cell(r.get("ns_per_call_alone"), ".1f"),
+                           cell(r.get("ns_per_call_chained"), ".1f"),
+                           cell(r.get("floor_ns_per_shot_step"), ".0f"),
+                           cell(r.get("chained_ns_per_shot_step"), ".0f"),
+                           cell(r.get("floor_share"), ".0%")] for r in stages]), ""]
+    body = "\n".join([
+        "Each scene run once with numba off, counting the kernel's calls; then each priced "
+        "function alone in a compiled loop over the scene's own arguments, in the scene's "
+        "order: 'alone' is a call's cost when the calls are independent (their throughput), "
+        "'chained' when each waits on the one before (their latency, the bound of a serial "
+        "chain such as a path integration's substeps). A stage's floor is its calls at the "
+        "cost alone; 'the rest' is the kernel's time less the floors: control flow, the event "
+        "heap, the contact searches' sweeps, memory, and waiting on results that the loops "
+        "alone do not wait on.", "", *parts])
+    return Section("floors", "Where a shot-step's time goes: the work counted, and its floors",
                    body, rows)
 
 
@@ -1064,6 +1108,8 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Sec
         return scene_part(rep or (3 if quick else INTERLEAVED_REPEATS))
     if part == "switches":
         return switches_part(rep or (3 if quick else INTERLEAVED_REPEATS))
+    if part == "floors":
+        return floors_part(rep or (3 if quick else INTERLEAVED_REPEATS))
     if part == "scaling":
         if quick:
             return scaling_part(targets=(1e2, 1e3, 1e4), repeats=rep or 1, dimensions=(3,),

@@ -7,8 +7,9 @@ import math
 
 import pytest
 
-from doe import bench
+from doe import bench, floors
 from doe.cli import build_parser
+from solver import simulate
 
 # the solver's kernels, compiled once for the session (tests/conftest.py)
 pytestmark = pytest.mark.usefixtures("compiled_kernels")
@@ -33,6 +34,26 @@ def test_scene_switches_baseline_parts_run_on_tiny_inputs():
         # step, verify's single-shot curve) plus the table's (3e-4 W_c, ~0.01 m/s)
         assert row["max_first_impact_vz_difference"] < 0.05
         assert row["rhs_calls_per_shot"] > 0
+
+
+def test_floors_count_the_kernels_work():
+    section = bench.floors_part(repeats=1, shots=20)
+    for label, reference in (("reference 2D", bench.REFERENCE),
+                             ("reference 3D", bench.REFERENCE_3D)):
+        rows = [r for r in section.rows if r["scene"] == label]
+        calls = {r["function"]: r["calls"] for r in rows
+                 if r["stage"] in floors.COUNTED.values()}
+        # the counted calls are the kernel's own events: as many as the metrics say
+        metrics = simulate({**reference, "shots": 20}).metrics
+        assert calls["plate_impact"] == metrics["plate_impacts"] > 0
+        assert calls["shot_collision"] == metrics["shot_collisions"]
+        assert calls["pop"] == calls["push"] > 0  # every queued event is taken (the run ends)
+        assert calls["interpolate"] > metrics["shot_steps"]  # a lookup per kick, and more
+        priced = [r for r in rows if r.get("ns_per_call_alone") is not None]
+        assert {r["function"] for r in priced} == set(floors.PRICED)
+        assert all(r["ns_per_call_alone"] > 0 and r["floor_ns_per_shot_step"] > 0
+                   for r in priced)
+    assert "the rest" in section.body
 
 
 def test_baseline_reaches_the_plate_in_3d():
