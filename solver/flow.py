@@ -526,13 +526,12 @@ class FlowTable:
         return int(self.z.shape[0])
 
     def arrays(self) -> tuple:
-        """(nodes, r_max, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale,
+        """(nodes, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale,
         inverse_grading): the argument of `interpolate`, with the constants its lookup would
         otherwise divide by or exponentiate per call (no division on its chain but the log)."""
         g = float(self.grading)
         return (
             self.nodes,
-            float(self.r_max),
             float(self.z_min),
             float(self.z_max),
             g,
@@ -625,15 +624,15 @@ def build_flow_table(
 def interpolate(table: tuple, r: float, z: float) -> tuple[float, float]:
     """(u_r, u_z) in W_c units at (r, z) in nozzle radii: bilinear in (r, s) on the table.
 
-    table = FlowTable.arrays(): the (nz, nr, 2) float64 array of (u_r, u_z), four floats,
+    table = FlowTable.arrays(): the (nz, nr, 2) float64 array of (u_r, u_z), three floats,
     two ints and four constants of the lookup. r is clamped to [0, r_max]
     (shots leave at the plate edge, so r > r_max is only met in their last step) and z to
-    [z_min, z_max]. NaN reads a table edge instead of memory outside it. About 30 ns a call
-    (random points); a node's two components side by side ran the kernel 3.6-4.8 % faster than two
-    separate arrays (medians of 6 interleaved processes, Table 2 points and the reference scenes).
+    [z_min, z_max]. NaN reads a table edge instead of memory outside it. About 24 ns a call
+    alone on the reference scene's own points (`peen-doe bench --only floors`); a node's two
+    components side by side ran the kernel 3.6-4.8 % faster than two separate arrays (medians
+    of 6 interleaved processes, Table 2 points and the reference scenes).
     """
-    nodes, _, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale, inverse_grading = (
-        table)
+    nodes, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale, inverse_grading = table
     fr = r * r_scale
     if not fr < nr - 1:  # r >= r_max (or NaN): the value at r_max
         fr = nr - 1.0

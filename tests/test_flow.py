@@ -271,8 +271,9 @@ def test_table_layout():
                                rtol=0, atol=1e-14)
     tup = t.arrays()
     assert tup[0] is t.nodes
-    assert tup[1:7] == (t.r_max, t.z_min, t.z_max, t.grading, t.nr, t.nz)
-    assert [type(v) for v in tup[1:]] == [float] * 4 + [int] * 2 + [float] * 4
+    assert tup[1:6] == (t.z_min, t.z_max, t.grading, t.nr, t.nz)
+    assert [type(v) for v in tup[1:]] == [float] * 3 + [int] * 2 + [float] * 4
+    assert tup[6] == (t.nr - 1) / t.r_max  # r in table columns: r_max is the last column
 
 
 @numba.njit
