@@ -103,10 +103,10 @@ State = namedtuple("State", ["kin", "tag", "clock"])
 # kernel (boxes: the swept boxes; gaps, candidates: schedule's; near, nearby, listed:
 # release's and its list; fast: the fast shots' rows; order, spare: stable_argsort_into's;
 # held, emitted, waiting: waiting_in_order's; leaving: a RELEASE event's row, for release;
-# no_cells, cell_of, start, dims: the every-pair search's one cell)
+# no_cells, cell_of, start, dims: the every-pair search's one cell; air: the end-of-step kick's)
 Scratch = namedtuple("Scratch", ["boxes", "gaps", "candidates", "near", "nearby", "listed",
                                  "fast", "order", "spare", "held", "emitted", "waiting",
-                                 "leaving", "no_cells", "cell_of", "start", "dims"])
+                                 "leaving", "no_cells", "cell_of", "start", "dims", "air"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
@@ -250,28 +250,47 @@ def kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter, midp
 
 
 @njit_borrowing
-def kick(kin, tag, first, last, h, end_of_step, p, flow, drag, counters, sizes):
-    """Kick shots first..last-1 at their positions, by h; or, at the end of a step, by what the
-    step still owes each shot and the next step's first (half) kick.
+def kick(kin, tag, n, h, p, flow, drag, counters, sizes, air):
+    """The end of a step: kick shots 0..n-1 by what the step still owes each and the next
+    step's first (half) kick. air: room for (3, n), the air at each shot.
 
-    One call covers a whole range, and the loop body touches the arrays itself: numba
-    reference-counts array arguments at every call, inlined or not, which per shot would cost
-    more than the kick.
+    Two loops: every shot's air first, then the kicks. A lookup does not wait on anything, but
+    a kick is a chain of drag laws that each waits on the last; in one loop each shot's lookup
+    waited behind the previous shot's chain, and the kernel ran 4 % slower (2D and 3D, the
+    same numbers to the bit; kernel minima of 6 alternating processes). One call covers every
+    shot, and the loop bodies touch the arrays themselves: numba reference-counts array
+    arguments at every call, inlined or not, which per shot would cost more than the kick.
     """
+    for i in range(n):  # (a shot held at the nozzle is looked up too: it is at its exit)
+        air[0, i], air[1, i], air[2, i] = air_at(kin[i, X], kin[i, Y], kin[i, Z], p, flow, drag)
     max_reynolds = counters[M.MAX_REYNOLDS]
-    for i in range(first, last):
+    for i in range(n):
         if tag[i, HELD]:  # still waiting at the nozzle: it keeps its exit velocity
             continue
-        fx, fy, fz = air_at(kin[i, X], kin[i, Y], kin[i, Z], p, flow, drag)
-        max_reynolds = max(max_reynolds, kick_one(kin, tag, i, h, end_of_step, fx, fy, fz, p,
-                                                  flow, drag, counters, sizes))
+        max_reynolds = max(max_reynolds, kick_one(kin, tag, i, h, np.bool_(True), air[0, i],
+                                                  air[1, i], air[2, i], p, flow, drag,
+                                                  counters, sizes))
     counters[M.MAX_REYNOLDS] = max_reynolds
+
+
+@njit(inline="always")
+def kick_shot(kin, tag, k, length, air, p, flow, drag, counters, sizes):
+    """Kick shot k by length mid-step (leaving the nozzle, or after a contact), in the air at
+    its position: air, or NO_AIR to read it here. A shot held at the nozzle is not kicked."""
+    if tag[k, HELD]:
+        return
+    fx, fy, fz = air
+    if math.isnan(fx):
+        fx, fy, fz = air_at(kin[k, X], kin[k, Y], kin[k, Z], p, flow, drag)
+    reynolds = kick_one(kin, tag, k, length, np.bool_(False), fx, fy, fz, p, flow, drag,
+                        counters, sizes)
+    counters[M.MAX_REYNOLDS] = max(counters[M.MAX_REYNOLDS], reynolds)
 
 
 @njit(inline="always")
 def kick_one(kin, tag, i, h, end_of_step, fx, fy, fz, p, flow, drag, counters, sizes):
     """kick's update of shot i, in the air (fx, fy, fz) at its position. Returns the Reynolds
-    number at the kick's start. (Inlined into kick and from_instant, both borrowing: no
+    number at the kick's start. (Inlined into kick and kick_shot's callers, all borrowing: no
     reference counts.)"""
     length = h
     if end_of_step and p.order == 2:
@@ -393,13 +412,9 @@ def from_instant(kin, tag, k, t, h, p, flow, drag, counters, sizes, air):
     air's velocity there, as to_instant returns it (NO_AIR: not read yet; the plate's contact
     moves the shot onto the plate exactly, by round-off, so its air is the same)."""
     kin[k, SYNC] = t
-    if h > t and not tag[k, HELD]:
-        fx, fy, fz = air
-        if math.isnan(fx):
-            fx, fy, fz = air_at(kin[k, X], kin[k, Y], kin[k, Z], p, flow, drag)
-        reynolds = kick_one(kin, tag, k, (0.5 if p.order == 2 else 1.0) * (h - t),
-                            np.bool_(False), fx, fy, fz, p, flow, drag, counters, sizes)
-        counters[M.MAX_REYNOLDS] = max(counters[M.MAX_REYNOLDS], reynolds)
+    if h > t:
+        kick_shot(kin, tag, k, (0.5 if p.order == 2 else 1.0) * (h - t), air, p, flow, drag,
+                  counters, sizes)
 
 
 @njit(inline="always")
@@ -854,8 +869,8 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
         tag[i, HELD] = 0
         kin[i, LOCAL_TIME] = due
         kin[i, SYNC] = due
-        kick(kin, tag, i, i + 1, (0.5 if p.order == 2 else 1.0) * (h - due), np.bool_(False), p,
-             flow, drag, counters, sizes)
+        kick_shot(kin, tag, i, (0.5 if p.order == 2 else 1.0) * (h - due), NO_AIR, p, flow,
+                  drag, counters, sizes)
         if contacts is not None and due > 0.0:  # contacts before due may cover its spot
             tag[i, HELD] = LEAVING
             kin[i, LOCAL_TIME] = h  # (schedule queues its RELEASE at due)
@@ -971,7 +986,7 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     start_time = 0.0
     released = False
     (boxes, gaps, candidates, near, nearby, listed, fast, order, spare, held, emitted, waiting,
-     leaving, no_cells, cell_of, start, dims) = scratch
+     leaving, no_cells, cell_of, start, dims, _) = scratch
     cells = (no_cells, no_cells, no_cells, dims)
     count_nearby = 0
     waiting = waiting[:waiting_in_order(tag, n, held, emitted, order, spare, waiting)]  # the
@@ -1229,7 +1244,7 @@ def new_scratch(capacity):
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),
                    np.empty(1, np.int64), np.empty(0, np.int64), np.zeros(capacity, np.int64),
-                   np.array([0, 0]), np.ones(3, np.int64))
+                   np.array([0, 0]), np.ones(3, np.int64), np.empty((3, capacity)))
 
 
 @njit
@@ -1317,7 +1332,7 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                     sizes.of_row[i] = sizes.of_row[last]
                 n -= 1
             i -= 1
-        kick(kin, tag, np.int64(0), n, h, np.bool_(True), p, flow, drag, counters, sizes)
+        kick(kin, tag, n, h, p, flow, drag, counters, sizes, scratch.air)
         clock[ACTIVE] = n
         if t >= p.max_time:
             code = TIME_LIMIT

@@ -56,7 +56,7 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
     gaps = np.empty(0)
     times, ints, _ = k.queue
     return {
-        "kick": (kin, tag, i, i, x, np.bool_(True), p, flow, drag, counters, sizes),
+        "kick": (kin, tag, i, x, p, flow, drag, counters, sizes, np.empty((3, 0))),
         "schedule": (kin, tag, i, i, x, p, contacts, cells, boxes, gaps, rows, k.queue,
                      np.bool_(True), rows, i, grid, sizes),
         "release": (kin, tag, i, x, p, flow, drag, contacts, cells, boxes, rows, i, grid,
