@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from solver.jit import njit
+from solver.jit import njit, njit_borrowing
 
 
 def new_queue(capacity: int):
@@ -57,8 +57,8 @@ def push(times, ints, size, t, i, j, vi, vj):
     size[0] = n + 1
 
 
-@njit(inline="always")
-def pop(times, ints, size):
+@njit_borrowing  # a call, not inlined: inlined into drift (reference-counted), each pop
+def pop(times, ints, size):  # counted its two arrays in and out, half of a 2D scene's counts
     """Remove the earliest event; returns (t, i, j, version_i, version_j)."""
     t = times[0]
     i, j, vi, vj = ints[0, 0], ints[0, 1], ints[0, 2], ints[0, 3]
