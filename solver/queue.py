@@ -57,8 +57,10 @@ def push(times, ints, size, t, i, j, vi, vj):
     size[0] = n + 1
 
 
-@njit_borrowing  # a call, not inlined: inlined into drift (reference-counted), each pop
-def pop(times, ints, size):  # counted its two arrays in and out, half of a 2D scene's counts
+# a call, not inlined: inlined into drift, which numba reference-counts, each pop counted its
+# two arrays in and out (half of a 2D reference scene's counts)
+@njit_borrowing
+def pop(times, ints, size):
     """Remove the earliest event; returns (t, i, j, version_i, version_j)."""
     t = times[0]
     i, j, vi, vj = ints[0, 0], ints[0, 1], ints[0, 2], ints[0, 3]
