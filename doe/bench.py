@@ -314,6 +314,9 @@ def scene_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
         scenes[f"reference {dimension}D, {seeds}"] = [
             {**reference, "shots": shots, "seed": seed} for seed in POOLED_SEEDS]
     got = interleaved(scenes, repeats)
+    for dimension, reference in ((2, REFERENCE), (3, REFERENCE_3D)):  # each scene alone
+        got[f"reference {dimension}D, back to back"] = scene_speed(
+            {**reference, "shots": shots}, repeats)
     rows, table = [], []
     for label, s in got.items():
         rows.append({"scene": label, **s})
@@ -326,6 +329,8 @@ def scene_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
     with_events = got["reference 2D, event tables on"]["shots_per_s"]
     pooled2d = got[f"reference 2D, {seeds}"]["shots_per_s"]
     pooled3d = got[f"reference 3D, {seeds}"]["shots_per_s"]
+    alone2d = got["reference 2D, back to back"]["shots_per_s"]
+    alone3d = got["reference 3D, back to back"]["shots_per_s"]
     body = "\n".join([
         f"Default accuracy (kdk, `solver.tolerance` {DEFAULT_TOLERANCE:g}: a step of "
         f"{load_scene(REFERENCE).step * 1e6:.0f} us in the reference scene, its error "
@@ -346,7 +351,11 @@ def scene_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section:
         f"own seed, 1; over seeds {POOLED_SEEDS[0]}-{POOLED_SEEDS[-1]} (other draws of the same "
         f"nozzle, each run in every repeat, medians pooled) 2D gives {pooled2d:.3g} shots/s "
         f"({pooled2d / SHOTS_PER_S_TARGET[2]:.2f} of its target) and 3D {pooled3d:.3g} "
-        f"({pooled3d / SHOTS_PER_S_TARGET[3]:.2f}). With the event tables "
+        f"({pooled3d / SHOTS_PER_S_TARGET[3]:.2f}). Back to back (after the interleaved runs, "
+        f"one scene run after run, as a study's runs of one scene follow each other) 2D gives "
+        f"{alone2d:.3g} and 3D {alone3d:.3g}: an interleaved run follows another scene (the "
+        f"event tables' pandas among them) whose memory it has to reload, so the targets are "
+        f"judged on the slower figure. With the event tables "
         f"(`outputs.events: true`) 2D gives {with_events:.3g} shots/s. 'time per scene' is the "
         f"whole simulate() call; 'kernel' is the time loop alone; 'outside the kernel' is the "
         f"scene check, the flow table (from its cache), the nozzle sampling and the result "

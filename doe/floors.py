@@ -6,10 +6,11 @@ kernel's functions are then Python, and the module's names can be wrapped), coun
 that are the kernel's work (air lookups, drag-law evaluations, pair tests, path integrations,
 contact searches, events) and keeping the arguments of the three that have a unit cost of
 their own. Back in the compiled solver, each of those three runs alone in a tight loop over the
-scene's own arguments, in the scene's order (so its memory access is the scene's): its cost
-per call at full speed. Count times that cost is the stage's floor: what the stage would cost
-if nothing else (branches, the event heap, waiting on the previous result) stood in its way.
-The kernel's measured time minus the floors is what the rest costs.
+scene's own arguments, in the scene's order (the scene's access pattern, though a loop that
+repeats it finds the table's lines cached): its cost per call at full speed. Count times that
+cost is the stage's floor: what the stage would cost if nothing else (branches, the event heap,
+waiting on the previous result) stood in its way. The kernel's measured time minus the floors
+is what the rest costs.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 def test_scene_switches_baseline_parts_run_on_tiny_inputs():
     scene = bench.scene_part(repeats=1, shots=5)
-    assert len(scene.rows) == 6 and all(r["seconds"] > 0 for r in scene.rows)
+    assert len(scene.rows) == 8 and all(r["seconds"] > 0 for r in scene.rows)
     pooled = [r for r in scene.rows if r["scenes"] > 1]  # the seeds of one scene, pooled
     assert [r["scenes"] for r in pooled] == [len(bench.POOLED_SEEDS)] * 2
     assert all(r["shots"] == 5 for r in pooled)
