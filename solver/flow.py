@@ -741,6 +741,13 @@ def flow_table_for(
     The table is built at the rounded values, so equal keys give identical tables. Its arrays
     are read-only because the runs of a study share them.
     """
+    return _table_as_given(k, r_max, z_min, z_max, nr, nz, grading, terms, taper, wall_jet)
+
+
+@lru_cache(maxsize=8)  # (few: a table it holds outlives _cached_table's hold on it)
+def _table_as_given(k, r_max, z_min, z_max, nr, nz, grading, terms, taper, wall_jet):
+    """_cached_table's table for the arguments as given: the rounding's five string formats
+    cost more than a lookup (every run of an inviscid scene asks for the jet table)."""
     return _cached_table(
         _round(k), _round(r_max), _round(z_min), _round(z_max), int(nr), int(nz),
         None if grading is None else _round(grading), None if terms is None else int(terms),

@@ -519,7 +519,8 @@ def _validated(given_tree: Mapping) -> Scene:
         if path in given:
             values[path] = _check_value(path, given[path], SCHEMA[path])
             _set(source, path, _copied(values[path]))
-    return _build(values, source)
+    # the given values' slips: no default is one (_checked_defaults)
+    return _build(values, source, unit_slips({path: values[path] for path in given}))
 
 
 @functools.cache
@@ -530,13 +531,14 @@ def _checked_defaults() -> tuple[dict[str, Any], dict]:
     section is a deep copy of the source."""
     values = {path: _check_value(path, field.default, field) for path, field in SCHEMA.items()}
     assert all(type(value) in _IMMUTABLE for value in values.values())
+    assert not unit_slips(values)  # so a scene's slips are among its given values
     source: dict = {}
     for path, value in values.items():
         _set(source, path, value)
     return values, source
 
 
-def _build(v: dict[str, Any], source: dict) -> Scene:
+def _build(v: dict[str, Any], source: dict, slips: tuple[str, ...]) -> Scene:
     mm = 1e-3
     distribution = v["shot.diameter_mm"] if isinstance(v["shot.diameter_mm"], dict) else None
     sizes = None if distribution is None else size_classes(distribution, SceneError)
@@ -637,7 +639,7 @@ def _build(v: dict[str, Any], source: dict) -> Scene:
         raster=_raster(v),
         initial_states=states,
         source=source,
-        warnings=unit_slips(v),
+        warnings=slips,
         size_diameters=None if sizes is None else sizes[0],
         size_fractions=None if sizes is None else sizes[1],
         initial_classes=initial_classes,

@@ -293,10 +293,12 @@ def _add_diameters(result: SimulationResult, diameter_of_shot: np.ndarray) -> No
 def _histograms(hist: np.ndarray | None, ranges: np.ndarray) -> dict[str, Histogram]:
     if hist is None:
         return {}
+    counts = hist.copy()  # one copy, a row per histogram
+    limits = ranges.tolist()  # (Python floats: numpy's scalar reads cost half of this)
     out = {}
     for row, (name, (quantity, units, weight)) in enumerate(HISTOGRAMS.items()):
-        edges = _edges(float(ranges[row, 0]), float(ranges[row, 1]), hist.shape[1])
-        out[name] = Histogram(name, edges, hist[row].copy(), quantity, units, weight)
+        edges = _edges(limits[row][0], limits[row][1], hist.shape[1])
+        out[name] = Histogram(name, edges, counts[row], quantity, units, weight)
     return out
 
 
