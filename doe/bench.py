@@ -153,13 +153,16 @@ def scene_speed(scene: Mapping, repeats: int = 7) -> dict[str, float]:
     return interleaved({"scene": scene}, repeats)["scene"]
 
 
-def _python_child(task: str, payload: Mapping, timeout: float | None) -> tuple[list[dict], bool]:
-    """Run ``_child(task, payload)`` in a fresh interpreter; its JSON lines, and whether it
-    finished before the timeout (the lines printed before a timeout are kept)."""
+def _python_child(task: str, payload: Mapping, timeout: float | None,
+                  env: Mapping[str, str] | None = None) -> tuple[list[dict], bool]:
+    """Run ``_child(task, payload)`` in a fresh interpreter, with env added to this one's
+    environment; its JSON lines, and whether it finished before the timeout (the lines printed
+    before a timeout are kept)."""
     code = "import sys, json; from doe.bench import _child; _child(sys.argv[1], sys.argv[2])"
     cmd = [sys.executable, "-c", code, task, json.dumps(payload)]
     try:
-        run = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False,
+                             env=None if env is None else {**os.environ, **env})
         out, finished = run.stdout, True
         if run.returncode != 0:
             raise RuntimeError(f"bench child {task} failed:\n{run.stderr[-3000:]}")
@@ -231,6 +234,10 @@ def _child(task: str, payload_json: str) -> None:
             times.append(time.perf_counter() - start)
         print(json.dumps({"median_s": statistics.median(times), "runs": len(times)}),
               flush=True)
+    elif task == "counts":  # (with numba off: see floors_part)
+        from doe import floors
+
+        print(json.dumps(floors.count_work(payload["scene"], payload["samples"])), flush=True)
     else:
         raise ValueError(f"unknown bench child task {task!r}")
 
@@ -450,15 +457,21 @@ def floors_part(repeats: int = INTERLEAVED_REPEATS, shots: int = 250) -> Section
     scenes = {f"reference {d}D": {**r, "shots": shots} for d, r in ((2, REFERENCE),
                                                                       (3, REFERENCE_3D))}
     got = interleaved(scenes, repeats)
+
+    def cell(value, form):
+        return "" if value is None else format(value, form)
+
     rows, parts = [], []
     for label, scene in scenes.items():
         kernel = got[label]["ns_per_shot_step"]
-        stages = floors.floors(scene, kernel, repeats=7)
+        with tempfile.TemporaryDirectory() as folder:
+            samples = str(Path(folder) / "samples.npz")
+            counted, finished = _python_child("counts", {"scene": scene, "samples": samples},
+                                              600.0, env={"NUMBA_DISABLE_JIT": "1"})
+            if not finished:
+                raise RuntimeError(f"bench floors: counting {label}'s work took over 600 s")
+            stages = floors.floors(scene, counted[0], samples, kernel, repeats=7)
         rows += [{"scene": label, "kernel_ns_per_shot_step": kernel, **r} for r in stages]
-
-        def cell(value, form):
-            return "" if value is None else format(value, form)
-
         parts += [f"**{label}**: the kernel {kernel:.0f} ns per shot-step "
                   f"({stages[0]['shot_steps']:.0f} shot-steps), median of {repeats} runs.", "",
                   _table(["stage", "calls", "per shot-step", "ns per call alone",

@@ -1,26 +1,21 @@
 """The kernel's work on one scene, counted, and what each kind of work costs alone: the floor
 of each stage (``peen-doe bench --only floors``).
 
-A scene is run once with numba off (``NUMBA_DISABLE_JIT=1``, in a fresh interpreter: the
-kernel's functions are then Python, and the module's names can be wrapped), counting the calls
-that are the kernel's work (air lookups, drag-law evaluations, pair tests, path integrations,
-contact searches, events) and keeping the arguments of the three that have a unit cost of
-their own. Back in the compiled solver, each of those three runs alone in a tight loop over the
-scene's own arguments, in the scene's order (the scene's access pattern, though a loop that
-repeats it finds the table's lines cached): its cost per call at full speed. Count times that
-cost is the stage's floor: what the stage would cost if nothing else (branches, the event heap,
-waiting on the previous result) stood in its way. The kernel's measured time minus the floors
-is what the rest costs.
+A scene is run once with numba off (``NUMBA_DISABLE_JIT=1``, in a fresh interpreter, the
+bench's child: the kernel's functions are then Python, and the module's names can be wrapped),
+counting the calls that are the kernel's work (air lookups, drag-law evaluations, pair tests,
+path integrations, contact searches, events) and keeping the arguments of the three that have a
+unit cost of their own. Back in the compiled solver, each of those three runs alone in a tight
+loop over the scene's own arguments, in the scene's order (the scene's access pattern, though a
+loop that repeats it finds the table's lines cached): its cost per call at full speed. Count
+times that cost is the stage's floor: what the stage would cost if nothing else (branches, the
+event heap, waiting on the previous result) stood in its way. The kernel's measured time minus
+the floors is what the rest costs.
 """
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
-import subprocess
-import sys
-import tempfile
 import time
 from collections import Counter
 from collections.abc import Mapping
@@ -133,9 +128,9 @@ def _pair_hits(a, reps, chained):
 
 
 def unit_costs(scene: Mapping, samples: str | Path, repeats: int = 7) -> dict[str, dict]:
-    """ns per call of each PRICED function, alone and chained (see the loops), over the scene's
-    own arguments: medians of repeats, each a loop over all of them enough times to take about
-    10 ms."""
+    """ns per call of each PRICED function that was called, alone and chained (see the loops),
+    over the scene's own arguments: medians of repeats, each a loop over all of them enough
+    times to take about 10 ms."""
     from solver.drag import inertia_factor
     from solver.nozzle import Nozzle
     from solver.scene import load_scene
@@ -154,11 +149,10 @@ def unit_costs(scene: Mapping, samples: str | Path, repeats: int = 7) -> dict[st
     out = {}
     for name, loop in loops.items():
         args = np.ascontiguousarray(kept[name])
+        if len(args) == 0:  # (no such calls: no cost, and no floor)
+            continue
         out[name] = {}
         for chained in (False, True):
-            if len(args) == 0:
-                out[name][chained] = float("nan")
-                continue
             loop(args, 1, chained)  # compile, and warm the caches
             reps = max(1, int(1e-2 / max(_seconds(loop, args, 1, chained), 1e-7)))
             out[name][chained] = statistics.median(
@@ -173,25 +167,13 @@ def _seconds(loop, args, reps, chained) -> float:
     return time.perf_counter() - start
 
 
-def counted_in_child(scene: Mapping, samples: str | Path, timeout: float = 600.0) -> dict:
-    """count_work in a fresh interpreter with numba off."""
-    code = ("import sys, json; from doe.floors import count_work; "
-            "print(json.dumps(count_work(json.loads(sys.argv[1]), sys.argv[2])))")
-    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
-    run = subprocess.run([sys.executable, "-c", code, json.dumps(dict(scene)), str(samples)],
-                         capture_output=True, text=True, timeout=timeout, env=env, check=False)
-    if run.returncode != 0:
-        raise RuntimeError(f"work count failed:\n{run.stderr[-3000:]}")
-    return json.loads(run.stdout.strip().splitlines()[-1])
-
-
-def floors(scene: Mapping, kernel_ns_per_shot_step: float, repeats: int = 7) -> list[dict]:
+def floors(scene: Mapping, counted: Mapping, samples: str | Path,
+           kernel_ns_per_shot_step: float, repeats: int = 7) -> list[dict]:
     """Rows (stage, calls per scene and per shot-step, ns per call alone, floor in ns per
-    shot-step, share of the kernel) for scene, whose kernel took kernel_ns_per_shot_step."""
-    with tempfile.TemporaryDirectory() as folder:
-        samples = Path(folder) / "samples.npz"
-        counted = counted_in_child(scene, samples)
-        costs = unit_costs(scene, samples, repeats)
+    shot-step, share of the kernel) for scene, whose work count_work counted (a process with
+    numba off: the bench's child) into counted and samples, and whose kernel took
+    kernel_ns_per_shot_step."""
+    costs = unit_costs(scene, samples, repeats)
     shot_steps = max(counted["metrics"]["shot_steps"], 1.0)
     calls = counted["calls"]
     rows = []
