@@ -103,10 +103,12 @@ State = namedtuple("State", ["kin", "tag", "clock"])
 # kernel (boxes: the swept boxes; gaps, candidates: schedule's; near, nearby, listed:
 # release's and its list; fast: the fast shots' rows; order, spare: stable_argsort_into's;
 # held, emitted, waiting: waiting_in_order's; leaving: a RELEASE event's row, for release;
-# no_cells, cell_of, start, dims: the every-pair search's one cell; air: the end-of-step kick's)
+# no_cells, cell_of, start, dims: the every-pair search's one cell; air: the end-of-step kick's;
+# pending: the rows leaving the nozzle in flight, not yet past their due time, see drift)
 Scratch = namedtuple("Scratch", ["boxes", "gaps", "candidates", "near", "nearby", "listed",
                                  "fast", "order", "spare", "held", "emitted", "waiting",
-                                 "leaving", "no_cells", "cell_of", "start", "dims", "air"])
+                                 "leaving", "no_cells", "cell_of", "start", "dims", "air",
+                                 "pending"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
@@ -538,6 +540,16 @@ def pair_hit(xi, yi, zi, vxi, vyi, vzi, ti0, xj, yj, zj, vxj, vyj, vzj, tj0, con
 
 
 @njit(inline="always")
+def queued_order(kin, tag, i, j):
+    """(i, j) in the order their contact is queued: a shot leaving the nozzle within the drift
+    (LEAVING, in flight from its due time) first, and of two the later to leave, as the search
+    at its leaving queued it when a RELEASE event stood for it (the same numbers to the bit)."""
+    if tag[j, HELD] == LEAVING and (tag[i, HELD] != LEAVING or kin[j, SYNC] > kin[i, SYNC]):
+        return j, i
+    return i, j
+
+
+@njit(inline="always")
 def queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size):
     """Queue the contact of shots i and j, if they meet within the drift."""
     hit = pair_hit(kin[i, X], kin[i, Y], kin[i, Z], kin[i, VX], kin[i, VY], kin[i, VZ],
@@ -594,8 +606,8 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, candidat
                 j = candidates[q]
                 if kin[j, LOCAL_TIME] < h:  # (the lower row as i, as a sweep in the rows'
                     # order books a pair: the same i and j)
-                    queue_pair(kin, tag, min(i, j), max(i, j), contact, sizes, h, times, ints,
-                               size)
+                    a, b = queued_order(kin, tag, min(i, j), max(i, j))
+                    queue_pair(kin, tag, a, b, contact, sizes, h, times, ints, size)
             continue
         if side_x == np.inf:  # all pairs, after a contact: its own loops, like the fast list's
             # below (one loop for both, choosing its candidates per pair, ran the 2D kernel
@@ -611,7 +623,8 @@ def schedule(kin, tag, first, last, h, p, contacts, cells, boxes, gaps, candidat
             for q in range(meeting):
                 j = candidates[q]
                 if not (j == i or kin[j, LOCAL_TIME] >= h):
-                    queue_pair(kin, tag, i, j, contact, sizes, h, times, ints, size)
+                    a, b = queued_order(kin, tag, i, j)
+                    queue_pair(kin, tag, a, b, contact, sizes, h, times, ints, size)
             continue
         i_fast = tag[i, FAST]
         mx, my, mz = 1, 1, 1  # how many cells around the search looks, per axis
@@ -748,7 +761,7 @@ def shot_collision(kin, tag, i, j, t, h, p, flow, drag, contacts, counters, hist
 
 @njit_borrowing
 def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid, centre,
-            counters, sizes, waiting, nearby, count_nearby, near):
+            counters, sizes, waiting, nearby, count_nearby, near, in_flight):
     """Let the shots waiting at the nozzle leave, each once its exit spot is clear.
 
     A shot is due at its emission time; if a shot already in flight (or one emitted before it)
@@ -762,7 +775,13 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
     the due time may bend back onto it: a shot due within the drift is LEAVING, out of every
     search until its queued RELEASE event, at which release looks again with the paths as they
     are then, and lets it leave, or makes it wait on. waiting: the rows to try, in emission
-    order (the drift's start: every waiting shot; a RELEASE event: its shot).
+    order (the drift's start: every waiting shot; a RELEASE event: its shot). in_flight (the
+    every-pair search, at the drift's start): a LEAVING shot is in the searches from its due
+    time instead, and drift stands in for the event: a path only changes at a contact, so drift
+    tests each path a contact changes before a LEAVING shot's due time against its spot
+    (on_spot, release's own test), and only if one covers it do the LEAVING shots go back to
+    RELEASE events. So a shot that leaves as foreseen, nearly every one, costs no event, no
+    second look and no search of its own (the 2D reference scene's 249 events of 250 shots).
 
     The shots that may cover a spot are the held ones (at their own spots, or leaving onto
     them) and those in flight whose swept box (kernel.sweep_box, current for every shot) comes
@@ -834,15 +853,9 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
                     j = near[k]
                     if tag[j, HELD] and tag[j, SHOT] > tag[i, SHOT]:
                         continue  # later shots wait for earlier ones
-                    tj0 = exit_time(kin, tag, j)
-                    tj = max(due - tj0, 0.0)  # (one leaving after due waits on its spot)
-                    dx = kin[j, X] + kin[j, VX] * tj - kin[i, X]
-                    dy = kin[j, Y] + kin[j, VY] * tj - kin[i, Y]
-                    dz = kin[j, Z] + kin[j, VZ] * tj - kin[i, Z]
-                    touch = contact_of(contact, sizes, i, j)
-                    gap = dx * dx + dy * dy + dz * dz - touch * touch
-                    if gap >= -1e-9 * touch * touch:
-                        continue  # clear (to round-off)
+                    dx, dy, dz, gap, covers, tj0 = on_spot(kin, tag, i, j, due, contact, sizes)
+                    if not covers:
+                        continue
                     if tj0 > due:  # j waits on an overlapping spot: i leaves after it if
                         if tag[j, SHOT] < tag[i, SHOT]:  # j is earlier (the spots' order,
                             due = tj0  # the same whichever search listed j)
@@ -873,7 +886,10 @@ def release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
                   drag, counters, sizes)
         if contacts is not None and due > 0.0:  # contacts before due may cover its spot
             tag[i, HELD] = LEAVING
-            kin[i, LOCAL_TIME] = h  # (schedule queues its RELEASE at due)
+            if in_flight:  # in the searches from due (drift checks the paths changed before)
+                sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+            else:
+                kin[i, LOCAL_TIME] = h  # (schedule queues its RELEASE at due)
         elif contacts is not None:  # in flight from the drift's start: the later spots' searches
             sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))  # see it by its box
 
@@ -899,6 +915,49 @@ def exit_time(kin, tag, j):
     """The drift time from which shot j is where release's search finds it: the due time of a
     LEAVING shot, else its own time (h for one waiting through the step)."""
     return kin[j, SYNC] if tag[j, HELD] == LEAVING else kin[j, LOCAL_TIME]
+
+
+@njit(inline="always")
+def on_spot(kin, tag, i, j, due, contact, sizes):
+    """Shot j, on its path, against shot i's exit spot at drift time due: (dx, dy, dz) from the
+    spot to j's centre, the gap |d|^2 - (r_i + r_j)^2, whether j covers the spot there (beyond
+    round-off) and j's exit time (release's test, and drift's of a path changed before due)."""
+    tj0 = exit_time(kin, tag, j)
+    tj = max(due - tj0, 0.0)  # (one leaving after due waits on its spot)
+    dx = kin[j, X] + kin[j, VX] * tj - kin[i, X]
+    dy = kin[j, Y] + kin[j, VY] * tj - kin[i, Y]
+    dz = kin[j, Z] + kin[j, VZ] * tj - kin[i, Z]
+    touch = contact_of(contact, sizes, i, j)
+    gap = dx * dx + dy * dy + dz * dz - touch * touch
+    return dx, dy, dz, gap, not gap >= -1e-9 * touch * touch, tj0
+
+
+@njit_borrowing
+def pending_by_due(kin, tag, waiting, h, pending):
+    """The rows of these shots that release let leave in flight (LEAVING, in the searches from
+    their due time), in pending[:count] by due time (emission order among equal ones): the
+    order their RELEASE events would have come in. Returns the count."""
+    count = 0
+    for i in waiting:
+        if tag[i, HELD] == LEAVING and kin[i, LOCAL_TIME] < h:
+            k = count
+            while k > 0 and kin[pending[k - 1], SYNC] > kin[i, SYNC]:
+                pending[k] = pending[k - 1]
+                k -= 1
+            pending[k] = i
+            count += 1
+    return count
+
+
+@njit_borrowing
+def covers_pending(kin, tag, k, pending, first, last, contact, sizes):
+    """Whether shot k, on the path it has now, covers the exit spot of one of the pending
+    shots pending[first:last] at that shot's due time."""
+    for q in range(first, last):
+        i = pending[q]
+        if on_spot(kin, tag, i, k, kin[i, SYNC], contact, sizes)[4]:
+            return True
+    return False
 
 
 @njit(inline="always")
@@ -937,6 +996,16 @@ def wait_again(kin, tag, i, h, p):
         kin[i, VX + c] -= kin[i, AX + c] * length
     tag[i, HELD] = WAITING
     kin[i, LOCAL_TIME] = h
+
+
+@njit_borrowing
+def to_release_event(kin, tag, i, h, p, sizes, boxes):
+    """Shot i, LEAVING in flight from its due time, is out of the searches again until a
+    RELEASE event at its due time: the contacts queued for it are stale (version), and its box is
+    empty; schedule queues the event."""
+    tag[i, VERSION] += 1
+    kin[i, LOCAL_TIME] = h
+    sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
 
 
 @njit
@@ -986,9 +1055,10 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     start_time = 0.0
     released = False
     (boxes, gaps, candidates, near, nearby, listed, fast, order, spare, held, emitted, waiting,
-     leaving, no_cells, cell_of, start, dims, _) = scratch
+     leaving, no_cells, cell_of, start, dims, _, pending) = scratch
     cells = (no_cells, no_cells, no_cells, dims)
     count_nearby = 0
+    first_pending, n_pending = 0, 0  # pending[first_pending:n_pending]: not yet due
     waiting = waiting[:waiting_in_order(tag, n, held, emitted, order, spare, waiting)]  # the
     # shots waiting at the nozzle at the drift's start
     spots = spots_box(kin, waiting, p.radius)
@@ -1045,10 +1115,13 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 count_nearby = near_spots(tag, n, boxes, spots, nearby, listed)
         if start_time == 0.0 and not released:
             release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid,
-                    (cx, cy, cz), counters, sizes, waiting, nearby, count_nearby, near)
+                    (cx, cy, cz), counters, sizes, waiting, nearby, count_nearby, near,
+                    np.bool_(all_pairs))
             if trajectory_log is not None:
                 log_releases(kin, tag, waiting, t_step, trajectory_log, trajectory_shots)
             released = True
+            if all_pairs:
+                n_pending = pending_by_due(kin, tag, waiting, h, pending)
         queue = (times, ints, size)
         if all_pairs:  # one cell holding every shot, in the order of the boxes' x_lo, for
             # schedule's first pass (release, before it, looks at the boxes, not the cells)
@@ -1067,18 +1140,26 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
             t, i, j, vi, vj = pop(times, ints, size)
             if tag[i, VERSION] != vi or (j >= 0 and tag[j, VERSION] != vj):
                 continue  # stale: one of the shots has had another contact since
+            while first_pending < n_pending and kin[pending[first_pending], SYNC] <= t:
+                tag[pending[first_pending], HELD] = 0  # due, and its spot stayed clear: left
+                if trajectory_log is not None:
+                    log_releases(kin, tag, pending[first_pending:first_pending + 1], t_step,
+                                 trajectory_log, trajectory_shots)
+                first_pending += 1
             events += 1
             if events > EVENTS_PER_SHOT_LIMIT * n:
                 counters[M.EVENT_LIMIT_HITS] += 1.0
                 for k in range(n):  # the shots not yet out wait for the next step
                     if tag[k, HELD] == LEAVING:
                         wait_again(kin, tag, k, h, p)
+                first_pending = n_pending
                 break
             advance(kin, i, t)
             if j == RELEASE:
                 leaving[0] = i
                 release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
-                        grid, (cx, cy, cz), counters, sizes, leaving, nearby, count_nearby, near)
+                        grid, (cx, cy, cz), counters, sizes, leaving, nearby, count_nearby, near,
+                        np.bool_(False))
                 if trajectory_log is not None:
                     log_releases(kin, tag, leaving, t_step, trajectory_log, trajectory_shots)
             elif j < 0:
@@ -1129,6 +1210,15 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                         listed[k] = True
                         nearby[count_nearby] = k
                         count_nearby += 1
+                    if first_pending < n_pending and covers_pending(
+                            kin, tag, k, pending, first_pending, n_pending, 2.0 * p.radius, sizes):
+                        for q in range(first_pending, n_pending):  # back to RELEASE events, at
+                            # which release looks again (as if they had stood from the start)
+                            to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
+                            schedule(kin, tag, pending[q], pending[q] + 1, h, p, contacts, cells,
+                                     boxes, gaps, candidates, queue, np.bool_(False), fast,
+                                     n_fast, grid, sizes)
+                        first_pending = n_pending
                 schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, gaps, candidates, queue,
                          np.bool_(False), fast, n_fast, grid, sizes)
             if size[1]:  # events were dropped: re-grid from here with a bigger queue
@@ -1136,11 +1226,18 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
                 break
         if restart < 0.0:
             break
+        for q in range(first_pending, n_pending):  # (the search may change with the re-grid)
+            to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
+        first_pending = n_pending
         for k in range(n):
             advance(kin, k, restart)
         start_time = restart
         times, ints = grow(times, ints)
         size[1] = 0
+    for q in range(first_pending, n_pending):  # due, and their spots stayed clear: left
+        tag[pending[q], HELD] = 0
+        if trajectory_log is not None:
+            log_releases(kin, tag, pending[q:q + 1], t_step, trajectory_log, trajectory_shots)
     for i in range(n):
         advance(kin, i, h)
         kin[i, LOCAL_TIME] = 0.0
@@ -1244,7 +1341,8 @@ def new_scratch(capacity):
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),
                    np.empty(1, np.int64), np.empty(0, np.int64), np.zeros(capacity, np.int64),
-                   np.array([0, 0]), np.ones(3, np.int64), np.empty((3, capacity)))
+                   np.array([0, 0]), np.ones(3, np.int64), np.empty((3, capacity)),
+                   np.empty(capacity, np.int64))
 
 
 @njit

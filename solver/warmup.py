@@ -60,7 +60,7 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
         "schedule": (kin, tag, i, i, x, p, contacts, cells, boxes, gaps, rows, k.queue,
                      np.bool_(True), rows, i, grid, sizes),
         "release": (kin, tag, i, x, p, flow, drag, contacts, cells, boxes, rows, i, grid,
-                    (x, x, x), counters, sizes, rows, rows, i, rows),
+                    (x, x, x), counters, sizes, rows, rows, i, rows, np.bool_(True)),
         "to_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes),
         "from_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes, (x, x, x)),
         "shot_collision": (kin, tag, i, i, x, x, p, flow, drag, contacts, counters, k.hist,
