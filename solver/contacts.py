@@ -75,55 +75,49 @@ def collide(rows: np.ndarray, i: int, j: int, nx: float, ny: float, nz: float,
     rows[j, vx + 2] += dj * nz
 
 
-@njit
-def build_cells(pos: np.ndarray, n: int, size_x: float, size_y: float, size_z: float,
-                max_cells: int):
+@njit_borrowing
+def fill_cells(pos: np.ndarray, n: int, size_x: float, size_y: float, size_z: float,
+               max_cells: int, cell_of: np.ndarray, order: np.ndarray, start: np.ndarray,
+               fill: np.ndarray, dims: np.ndarray) -> int:
     """Counting sort of the first n shots into a dense grid of boxes of at least the given sides
-    (positions in columns 0-2 of pos: an (n, 3) array, or the kernel's state rows).
+    (positions in columns 0-2 of pos: an (n, 3) array, or the kernel's state rows), into arrays
+    with room for n shots and max_cells cells, so that the kernel's drift allocates nothing.
 
-    Returns (cell_of, order, start, dims): shot i lies in cell cell_of[i]; the shots of cell c
-    are order[start[c]:start[c + 1]]. The sides grow together when the box would need more than
-    max_cells cells, so memory stays O(n) whatever the spread of the shots.
+    Shot i lies in cell cell_of[i]; the shots of cell c are order[start[c]:start[c + 1]]; dims:
+    the cells per axis (fill: room for the sort's running starts). Returns the number of cells.
+    The sides grow together when the box would need more than max_cells cells, so memory stays
+    O(n) whatever the spread of the shots.
     """
-    lo = np.empty(3)
-    hi = np.empty(3)
-    for k in range(3):
-        lo[k] = np.inf
-        hi[k] = -np.inf
+    lo_x, lo_y, lo_z = np.inf, np.inf, np.inf
+    hi_x, hi_y, hi_z = -np.inf, -np.inf, -np.inf
     for i in range(n):
-        for k in range(3):
-            if pos[i, k] < lo[k]:
-                lo[k] = pos[i, k]
-            if pos[i, k] > hi[k]:
-                hi[k] = pos[i, k]
-    size = np.array([max(size_x, 1e-12), max(size_y, 1e-12), max(size_z, 1e-12)])
-    dims = np.empty(3, dtype=np.int64)
+        lo_x, hi_x = min(lo_x, pos[i, 0]), max(hi_x, pos[i, 0])
+        lo_y, hi_y = min(lo_y, pos[i, 1]), max(hi_y, pos[i, 1])
+        lo_z, hi_z = min(lo_z, pos[i, 2]), max(hi_z, pos[i, 2])
+    sx, sy, sz = max(size_x, 1e-12), max(size_y, 1e-12), max(size_z, 1e-12)
     while True:
-        total = 1
-        for k in range(3):
-            dims[k] = int((hi[k] - lo[k]) / size[k]) + 1
-            total *= dims[k]
+        dims[0] = int((hi_x - lo_x) / sx) + 1
+        dims[1] = int((hi_y - lo_y) / sy) + 1
+        dims[2] = int((hi_z - lo_z) / sz) + 1
+        total = dims[0] * dims[1] * dims[2]
         if total <= max_cells:
             break
-        size *= 1.5
-    cell_of = np.empty(n, dtype=np.int64)
-    start = np.zeros(total + 1, dtype=np.int64)
+        sx, sy, sz = 1.5 * sx, 1.5 * sy, 1.5 * sz
+    for c in range(total + 1):
+        start[c] = 0
     for i in range(n):
-        cx = int((pos[i, 0] - lo[0]) / size[0])
-        cy = int((pos[i, 1] - lo[1]) / size[1])
-        cz = int((pos[i, 2] - lo[2]) / size[2])
-        c = (cx * dims[1] + cy) * dims[2] + cz
+        c = ((int((pos[i, 0] - lo_x) / sx) * dims[1] + int((pos[i, 1] - lo_y) / sy)) * dims[2]
+             + int((pos[i, 2] - lo_z) / sz))
         cell_of[i] = c
         start[c + 1] += 1
     for c in range(total):
         start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    order = np.empty(n, dtype=np.int64)
+        fill[c] = start[c]
     for i in range(n):
         c = cell_of[i]
         order[fill[c]] = i
         fill[c] += 1
-    return cell_of, order, start, dims
+    return total
 
 
 @njit

@@ -29,9 +29,9 @@ import numpy as np
 
 from solver import metrics as M
 from solver.contacts import (
-    build_cells,
     cell_candidates,
     collide,
+    fill_cells,
     pair_time_of_impact,
     plate_time_of_impact,
 )
@@ -104,11 +104,14 @@ State = namedtuple("State", ["kin", "tag", "clock"])
 # release's and its list; fast: the fast shots' rows; order, spare: stable_argsort_into's;
 # held, emitted, waiting: waiting_in_order's; leaving: a RELEASE event's row, for release;
 # no_cells, cell_of, start, dims: the every-pair search's one cell; air: the end-of-step kick's;
-# pending: the rows leaving the nozzle in flight, not yet past their due time, see drift)
+# pending: the rows leaving the nozzle in flight, not yet past their due time, see drift;
+# grid_*: the cells' (fill_cells), room for max_cells_per_shot cells a row; spots: the box
+# around the spots waiting at the drift's start, kept for a drift resumed after the queue grew)
 Scratch = namedtuple("Scratch", ["boxes", "gaps", "candidates", "near", "nearby", "listed",
                                  "fast", "order", "spare", "held", "emitted", "waiting",
                                  "leaving", "no_cells", "cell_of", "start", "dims", "air",
-                                 "pending"])
+                                 "pending", "grid_cell_of", "grid_order", "grid_start",
+                                 "grid_fill", "grid_dims", "spots"])
 # clock slots: time, steps, active shots, next injection row
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
@@ -1018,7 +1021,7 @@ def log_releases(kin, tag, shots, t_step, trajectory_log, trajectory_shots):
                                        kin[i, Y], kin[i, Z]))
 
 
-@njit
+@njit_borrowing
 def _velocity_bounds(kin, n):
     """((c_x, c_y, c_z), (b_x, b_y, b_z)): the mid-range of the n shots' velocities (shots
     falling and others rebounding: the mid-range narrows the bounds along z) and the bulk's
@@ -1045,195 +1048,199 @@ def _velocity_bounds(kin, n):
     return (cx, cy, cz), (bx, by, bz)
 
 
-@njit
-def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
-          impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch):
-    """Move the n shots in flight on straight paths over the step that starts at t_step,
-    resolving every contact in time order. Returns the (possibly grown) queue. scratch: its
-    working arrays (Scratch, new_scratch), for at least n rows."""
+def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
+          impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch,
+          start_time, n_waiting):
+    """Move the n shots in flight on straight paths over the step that starts at t_step, from
+    drift time start_time on, resolving every contact in time order. scratch: its working
+    arrays (Scratch, new_scratch), for at least n rows; n_waiting: -1 (a drift's start).
+
+    Returns (-1, n_waiting) when done, else (t, n_waiting): the queue overflowed at drift time
+    t, every shot is there, and run grows the queue and calls again with both (n_waiting: how
+    many shots waited at the drift's start, in scratch.waiting). So drift allocates nothing,
+    and numba counts no references at its calls (njit_borrowing): 73 a call were 5 % of the
+    2D reference scene's kernel. With event logs, whose rows may need room, it is compiled
+    with them (logging_drift)."""
     times, ints, size = queue
-    start_time = 0.0
-    released = False
     (boxes, gaps, candidates, near, nearby, listed, fast, order, spare, held, emitted, waiting,
-     leaving, no_cells, cell_of, start, dims, _, pending) = scratch
+     leaving, no_cells, cell_of, start, dims, _, pending, grid_cell_of, grid_order, grid_start,
+     grid_fill, grid_dims, spots_at_start) = scratch
     cells = (no_cells, no_cells, no_cells, dims)
     count_nearby = 0
     first_pending, n_pending = 0, 0  # pending[first_pending:n_pending]: not yet due
-    waiting = waiting[:waiting_in_order(tag, n, held, emitted, order, spare, waiting)]  # the
-    # shots waiting at the nozzle at the drift's start
-    spots = spots_box(kin, waiting, p.radius)
-    while True:
-        size[0] = 0
-        # A pair can only meet within the rest of the drift if, on every axis k, its centres
-        # start closer than 2r + (B_ik + B_jk) span, B bounding each shot's |v_k - c_k| over
-        # the drift (c: the velocities' mid-range; |v_i - v_j| <= |v_i - c| + |v_j - c|). The
-        # bulk bound b_k (the half-range, but at most OUTLIER_SIGMAS rms) sets the cells'
-        # sides 2r + 2 b_k span, so one cell around holds every bulk partner; the few shots
-        # beyond it (scattered by collisions) are fast, with bounds of their own, and search
-        # further: a handful of outliers no longer inflates every shot's cells.
-        span = h - start_time
+    released = n_waiting >= 0  # (a drift resumed: its shots have been released)
+    if not released:  # the shots waiting at the nozzle at the drift's start, and their spots
+        n_waiting = waiting_in_order(tag, n, held, emitted, order, spare, waiting)
+        spots_at_start[:] = spots_box(kin, waiting[:n_waiting], p.radius)
+    waiting = waiting[:n_waiting]
+    spots = (spots_at_start[0], spots_at_start[1], spots_at_start[2], spots_at_start[3],
+             spots_at_start[4], spots_at_start[5])
+    size[0] = 0
+    # A pair can only meet within the rest of the drift if, on every axis k, its centres
+    # start closer than 2r + (B_ik + B_jk) span, B bounding each shot's |v_k - c_k| over
+    # the drift (c: the velocities' mid-range; |v_i - v_j| <= |v_i - c| + |v_j - c|). The
+    # bulk bound b_k (the half-range, but at most OUTLIER_SIGMAS rms) sets the cells'
+    # sides 2r + 2 b_k span, so one cell around holds every bulk partner; the few shots
+    # beyond it (scattered by collisions) are fast, with bounds of their own, and search
+    # further: a handful of outliers no longer inflates every shot's cells.
+    span = h - start_time
+    cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
+    n_fast = np.int64(0)  # not the literal 0: callees typed on it would compile twice
+    side_x, side_y, side_z = np.inf, np.inf, np.inf
+    all_pairs = contacts is not None and n <= contacts.all_pairs_max
+    if contacts is not None and not all_pairs:
+        (cx, cy, cz), (bx, by, bz) = _velocity_bounds(kin, n)
+        for i in range(n):
+            kin[i, BX] = max(SPEED_MARGIN * abs(kin[i, VX] - cx), bx)
+            kin[i, BY] = max(SPEED_MARGIN * abs(kin[i, VY] - cy), by)
+            kin[i, BZ] = max(SPEED_MARGIN * abs(kin[i, VZ] - cz), bz)
+            tag[i, FAST] = kin[i, BX] > bx or kin[i, BY] > by or kin[i, BZ] > bz
+            if tag[i, FAST]:
+                fast[n_fast] = i
+                n_fast += 1
+                fast_x = max(fast_x, kin[i, BX])
+                fast_y = max(fast_y, kin[i, BY])
+                fast_z = max(fast_z, kin[i, BZ])
+        side_x = 2.0 * p.radius + 2.0 * bx * span
+        side_y = 2.0 * p.radius + 2.0 * by * span
+        side_z = 2.0 * p.radius + 2.0 * bz * span
+        total = fill_cells(kin, n, side_x, side_y, side_z, contacts.max_cells_per_shot * n + 64,
+                           grid_cell_of, grid_order, grid_start, grid_fill, grid_dims)
+        cells = (grid_cell_of[:n], grid_order[:n], grid_start[:total + 1], grid_dims)
+        # where the shots' spread is not much wider than a step's travel (a jet whose
+        # shots cross the scene in a few steps), the cells hold most shots each, and
+        # testing every pair's boxes is cheaper than sweeping them
+        all_pairs = (contacts.cell_cost * cell_candidates(cells[2], cells[3])
+                     > 0.5 * n * n)
+    if all_pairs:  # every pair's boxes are compared, and no bounds are kept
+        for i in range(n):
+            tag[i, FAST] = 0
+        n_fast = np.int64(0)
         cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
-        n_fast = np.int64(0)  # not the literal 0: callees typed on it would compile twice
         side_x, side_y, side_z = np.inf, np.inf, np.inf
-        all_pairs = contacts is not None and n <= contacts.all_pairs_max
-        if contacts is not None and not all_pairs:
-            (cx, cy, cz), (bx, by, bz) = _velocity_bounds(kin, n)
-            for i in range(n):
-                kin[i, BX] = max(SPEED_MARGIN * abs(kin[i, VX] - cx), bx)
-                kin[i, BY] = max(SPEED_MARGIN * abs(kin[i, VY] - cy), by)
-                kin[i, BZ] = max(SPEED_MARGIN * abs(kin[i, VZ] - cz), bz)
-                tag[i, FAST] = kin[i, BX] > bx or kin[i, BY] > by or kin[i, BZ] > bz
-                if tag[i, FAST]:
-                    fast[n_fast] = i
-                    n_fast += 1
-                    fast_x = max(fast_x, kin[i, BX])
-                    fast_y = max(fast_y, kin[i, BY])
-                    fast_z = max(fast_z, kin[i, BZ])
-            side_x = 2.0 * p.radius + 2.0 * bx * span
-            side_y = 2.0 * p.radius + 2.0 * by * span
-            side_z = 2.0 * p.radius + 2.0 * bz * span
-            cells = build_cells(kin, n, side_x, side_y, side_z,
-                                contacts.max_cells_per_shot * n + 64)
-            # where the shots' spread is not much wider than a step's travel (a jet whose
-            # shots cross the scene in a few steps), the cells hold most shots each, and
-            # testing every pair's boxes is cheaper than sweeping them
-            all_pairs = (contacts.cell_cost * cell_candidates(cells[2], cells[3])
-                         > 0.5 * n * n)
-        if all_pairs:  # every pair's boxes are compared, and no bounds are kept
-            for i in range(n):
-                tag[i, FAST] = 0
-            n_fast = np.int64(0)
-            cx, cy, cz, bx, by, bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            fast_x, fast_y, fast_z = 0.0, 0.0, 0.0
-            side_x, side_y, side_z = np.inf, np.inf, np.inf
-        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
-        if contacts is not None:
-            for i in range(n):
-                sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
-            if all_pairs and waiting.size > 0:
-                count_nearby = near_spots(tag, n, boxes, spots, nearby, listed)
-        if start_time == 0.0 and not released:
-            release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid,
-                    (cx, cy, cz), counters, sizes, waiting, nearby, count_nearby, near,
-                    np.bool_(all_pairs))
+    grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by, bz)
+    if contacts is not None:
+        for i in range(n):
+            sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+        if all_pairs and waiting.size > 0:
+            count_nearby = near_spots(tag, n, boxes, spots, nearby, listed)
+    if not released:
+        release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast, grid,
+                (cx, cy, cz), counters, sizes, waiting, nearby, count_nearby, near,
+                np.bool_(all_pairs))
+        if trajectory_log is not None:
+            log_releases(kin, tag, waiting, t_step, trajectory_log, trajectory_shots)
+        if all_pairs:
+            n_pending = pending_by_due(kin, tag, waiting, h, pending)
+    if all_pairs:  # one cell holding every shot, in the order of the boxes' x_lo, for
+        # schedule's first pass (release, before it, looks at the boxes, not the cells)
+        stable_argsort_into(boxes[0, :n], order, spare)
+        start[1] = n
+        cells = (cell_of[:n], order[:n], start, dims)
+    schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, candidates, queue,
+             np.bool_(True), fast, n_fast, grid, sizes)
+    if size[1]:  # the queue overflowed: run grows it, and drift schedules again
+        for q in range(first_pending, n_pending):  # (as after a re-grid, below)
+            to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
+        return start_time, n_waiting
+    restart = -1.0
+    events = 0
+    while size[0] > 0:
+        t, i, j, vi, vj = pop(times, ints, size)
+        if tag[i, VERSION] != vi or (j >= 0 and tag[j, VERSION] != vj):
+            continue  # stale: one of the shots has had another contact since
+        while first_pending < n_pending and kin[pending[first_pending], SYNC] <= t:
+            tag[pending[first_pending], HELD] = 0  # due, and its spot stayed clear: left
             if trajectory_log is not None:
-                log_releases(kin, tag, waiting, t_step, trajectory_log, trajectory_shots)
-            released = True
-            if all_pairs:
-                n_pending = pending_by_due(kin, tag, waiting, h, pending)
-        queue = (times, ints, size)
-        if all_pairs:  # one cell holding every shot, in the order of the boxes' x_lo, for
-            # schedule's first pass (release, before it, looks at the boxes, not the cells)
-            stable_argsort_into(boxes[0, :n], order, spare)
-            start[1] = n
-            cells = (cell_of[:n], order[:n], start, dims)
-        schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, candidates, queue,
-                 np.bool_(True), fast, n_fast, grid, sizes)
-        if size[1]:  # the queue overflowed: grow it and schedule again
-            times, ints = grow(times, ints)
-            size[1] = 0
-            continue
-        restart = -1.0
-        events = 0
-        while size[0] > 0:
-            t, i, j, vi, vj = pop(times, ints, size)
-            if tag[i, VERSION] != vi or (j >= 0 and tag[j, VERSION] != vj):
-                continue  # stale: one of the shots has had another contact since
-            while first_pending < n_pending and kin[pending[first_pending], SYNC] <= t:
-                tag[pending[first_pending], HELD] = 0  # due, and its spot stayed clear: left
-                if trajectory_log is not None:
-                    log_releases(kin, tag, pending[first_pending:first_pending + 1], t_step,
-                                 trajectory_log, trajectory_shots)
-                first_pending += 1
-            events += 1
-            if events > EVENTS_PER_SHOT_LIMIT * n:
-                counters[M.EVENT_LIMIT_HITS] += 1.0
-                for k in range(n):  # the shots not yet out wait for the next step
-                    if tag[k, HELD] == LEAVING:
-                        wait_again(kin, tag, k, h, p)
-                first_pending = n_pending
-                break
-            advance(kin, i, t)
-            if j == RELEASE:
-                leaving[0] = i
-                release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
-                        grid, (cx, cy, cz), counters, sizes, leaving, nearby, count_nearby, near,
-                        np.bool_(False))
-                if trajectory_log is not None:
-                    log_releases(kin, tag, leaving, t_step, trajectory_log, trajectory_shots)
-            elif j < 0:
-                air = to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
-                impact, x, y, vz, incident, absorbed, first, rests = plate_impact(
-                    kin, tag, i, p, counters, hist, ranges, sizes)
-                if impact_log is not None and impact:
-                    M.log_row(impact_log, (float(tag[i, SHOT]), t_step + t, x, y, kin[i, Z],
-                                           kin[i, VX], kin[i, VY], vz, incident,
-                                           absorbed, 1.0 if first else 0.0,
-                                           1.0 if rests else 0.0))
-                from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes, air)
-            elif contacts is not None:  # (a None test, so numba prunes it without contacts)
-                advance(kin, j, t)
-                bounce, at, before, after = shot_collision(kin, tag, i, j, t, h, p, flow, drag,
-                                                           contacts, counters, hist, ranges,
-                                                           sizes)
-                if collision_log is not None and bounce:
-                    M.log_row(collision_log, (t_step + t, at[0], at[1], at[2],
-                                              float(tag[i, SHOT]), float(tag[j, SHOT])))
-                    M.log_row(collision_log, before)
-                    M.log_row(collision_log, after)
-            for k in (i, j):
-                if k < 0:
-                    continue
-                if trajectory_log is not None and j != RELEASE:  # a path's corner: where it
-                    if tag[k, SHOT] < trajectory_shots:  # met the plate or another shot
-                        M.log_row(trajectory_log, (float(tag[k, SHOT]), t_step + t, kin[k, X],
-                                                   kin[k, Y], kin[k, Z]))
-                if contacts is not None and not all_pairs:  # its new velocity may widen its bound
-                    kin[k, BX] = max(kin[k, BX], SPEED_MARGIN * abs(kin[k, VX] - cx))
-                    kin[k, BY] = max(kin[k, BY], SPEED_MARGIN * abs(kin[k, VY] - cy))
-                    kin[k, BZ] = max(kin[k, BZ], SPEED_MARGIN * abs(kin[k, VZ] - cz))
-                    if kin[k, BX] > bx or kin[k, BY] > by or kin[k, BZ] > bz:
-                        if not tag[k, FAST]:
-                            tag[k, FAST] = 1
-                            fast[n_fast] = k
-                            n_fast += 1
-                        fast_x = max(fast_x, kin[k, BX])
-                        fast_y = max(fast_y, kin[k, BY])
-                        fast_z = max(fast_z, kin[k, BZ])
-                        grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by,
-                                bz)
-                if contacts is not None:
-                    sweep_box(kin, boxes, k, h, radius_of(p, sizes, k))
-                    if (all_pairs and waiting.size > 0 and not listed[k]
-                            and not boxes_apart(boxes, spots, k)):  # now near the spots
-                        listed[k] = True
-                        nearby[count_nearby] = k
-                        count_nearby += 1
-                    if first_pending < n_pending and covers_pending(
-                            kin, tag, k, pending, first_pending, n_pending, 2.0 * p.radius, sizes):
-                        for q in range(first_pending, n_pending):  # back to RELEASE events, at
-                            # which release looks again (as if they had stood from the start)
-                            to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
-                            schedule(kin, tag, pending[q], pending[q] + 1, h, p, contacts, cells,
-                                     boxes, gaps, candidates, queue, np.bool_(False), fast,
-                                     n_fast, grid, sizes)
-                        first_pending = n_pending
-                schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, gaps, candidates, queue,
-                         np.bool_(False), fast, n_fast, grid, sizes)
-            if size[1]:  # events were dropped: re-grid from here with a bigger queue
-                restart = t
-                break
-        if restart < 0.0:
+                log_releases(kin, tag, pending[first_pending:first_pending + 1], t_step,
+                             trajectory_log, trajectory_shots)
+            first_pending += 1
+        events += 1
+        if events > EVENTS_PER_SHOT_LIMIT * n:
+            counters[M.EVENT_LIMIT_HITS] += 1.0
+            for k in range(n):  # the shots not yet out wait for the next step
+                if tag[k, HELD] == LEAVING:
+                    wait_again(kin, tag, k, h, p)
+            first_pending = n_pending
             break
+        advance(kin, i, t)
+        if j == RELEASE:
+            leaving[0] = i
+            release(kin, tag, n, h, p, flow, drag, contacts, cells, boxes, fast, n_fast,
+                    grid, (cx, cy, cz), counters, sizes, leaving, nearby, count_nearby, near,
+                    np.bool_(False))
+            if trajectory_log is not None:
+                log_releases(kin, tag, leaving, t_step, trajectory_log, trajectory_shots)
+        elif j < 0:
+            air = to_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes)
+            impact, x, y, vz, incident, absorbed, first, rests = plate_impact(
+                kin, tag, i, p, counters, hist, ranges, sizes)
+            if impact_log is not None and impact:
+                M.log_row(impact_log, (float(tag[i, SHOT]), t_step + t, x, y, kin[i, Z],
+                                       kin[i, VX], kin[i, VY], vz, incident,
+                                       absorbed, 1.0 if first else 0.0,
+                                       1.0 if rests else 0.0))
+            from_instant(kin, tag, i, t, h, p, flow, drag, counters, sizes, air)
+        elif contacts is not None:  # (a None test, so numba prunes it without contacts)
+            advance(kin, j, t)
+            bounce, at, before, after = shot_collision(kin, tag, i, j, t, h, p, flow, drag,
+                                                       contacts, counters, hist, ranges,
+                                                       sizes)
+            if collision_log is not None and bounce:
+                M.log_row(collision_log, (t_step + t, at[0], at[1], at[2],
+                                          float(tag[i, SHOT]), float(tag[j, SHOT])))
+                M.log_row(collision_log, before)
+                M.log_row(collision_log, after)
+        for k in (i, j):
+            if k < 0:
+                continue
+            if trajectory_log is not None and j != RELEASE:  # a path's corner: where it
+                if tag[k, SHOT] < trajectory_shots:  # met the plate or another shot
+                    M.log_row(trajectory_log, (float(tag[k, SHOT]), t_step + t, kin[k, X],
+                                               kin[k, Y], kin[k, Z]))
+            if contacts is not None and not all_pairs:  # its new velocity may widen its bound
+                kin[k, BX] = max(kin[k, BX], SPEED_MARGIN * abs(kin[k, VX] - cx))
+                kin[k, BY] = max(kin[k, BY], SPEED_MARGIN * abs(kin[k, VY] - cy))
+                kin[k, BZ] = max(kin[k, BZ], SPEED_MARGIN * abs(kin[k, VZ] - cz))
+                if kin[k, BX] > bx or kin[k, BY] > by or kin[k, BZ] > bz:
+                    if not tag[k, FAST]:
+                        tag[k, FAST] = 1
+                        fast[n_fast] = k
+                        n_fast += 1
+                    fast_x = max(fast_x, kin[k, BX])
+                    fast_y = max(fast_y, kin[k, BY])
+                    fast_z = max(fast_z, kin[k, BZ])
+                    grid = (span, side_x, side_y, side_z, fast_x, fast_y, fast_z, bx, by,
+                            bz)
+            if contacts is not None:
+                sweep_box(kin, boxes, k, h, radius_of(p, sizes, k))
+                if (all_pairs and waiting.size > 0 and not listed[k]
+                        and not boxes_apart(boxes, spots, k)):  # now near the spots
+                    listed[k] = True
+                    nearby[count_nearby] = k
+                    count_nearby += 1
+                if first_pending < n_pending and covers_pending(
+                        kin, tag, k, pending, first_pending, n_pending, 2.0 * p.radius, sizes):
+                    for q in range(first_pending, n_pending):  # back to RELEASE events, at
+                        # which release looks again (as if they had stood from the start)
+                        to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
+                        schedule(kin, tag, pending[q], pending[q] + 1, h, p, contacts, cells,
+                                 boxes, gaps, candidates, queue, np.bool_(False), fast,
+                                 n_fast, grid, sizes)
+                    first_pending = n_pending
+            schedule(kin, tag, k, k + 1, h, p, contacts, cells, boxes, gaps, candidates, queue,
+                     np.bool_(False), fast, n_fast, grid, sizes)
+        if size[1]:  # events were dropped: re-grid from here with a bigger queue
+            restart = t
+            break
+    if restart >= 0.0:  # run grows the queue, and drift re-grids from restart
         for q in range(first_pending, n_pending):  # (the search may change with the re-grid)
             to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
-        first_pending = n_pending
         for k in range(n):
             advance(kin, k, restart)
-        start_time = restart
-        times, ints = grow(times, ints)
-        size[1] = 0
+        return restart, n_waiting
     for q in range(first_pending, n_pending):  # due, and their spots stayed clear: left
         tag[pending[q], HELD] = 0
         if trajectory_log is not None:
@@ -1241,7 +1248,11 @@ def drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist
     for i in range(n):
         advance(kin, i, h)
         kin[i, LOCAL_TIME] = 0.0
-    return times, ints, size
+    return -1.0, n_waiting
+
+
+drift = njit_borrowing(_drift)
+logging_drift = njit(_drift)  # (a log's rows may need room: the one allocation, with logs on)
 
 
 @njit
@@ -1332,8 +1343,10 @@ def reorder(kin, tag, n, box, sizes):
 
 
 @njit
-def new_scratch(capacity):
-    """drift's Scratch for up to capacity shots in flight."""
+def new_scratch(capacity, cells_per_shot):
+    """drift's Scratch for up to capacity shots in flight, and cells_per_shot cells a shot
+    (Contacts.max_cells_per_shot; 0 without contacts)."""
+    max_cells = cells_per_shot * capacity + 64
     return Scratch(np.empty((6, capacity)), np.empty(capacity), np.empty(capacity, np.int64),
                    np.empty(2 * capacity, np.int64),
                    np.empty(capacity, np.int64), np.zeros(capacity, np.bool_),
@@ -1342,7 +1355,9 @@ def new_scratch(capacity):
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),
                    np.empty(1, np.int64), np.empty(0, np.int64), np.zeros(capacity, np.int64),
                    np.array([0, 0]), np.ones(3, np.int64), np.empty((3, capacity)),
-                   np.empty(capacity, np.int64))
+                   np.empty(capacity, np.int64), np.empty(capacity, np.int64),
+                   np.empty(capacity, np.int64), np.empty(max_cells + 1, np.int64),
+                   np.empty(max_cells, np.int64), np.ones(3, np.int64), np.empty(6))
 
 
 @njit
@@ -1354,7 +1369,7 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
     kin, tag, clock = s.kin, s.tag, s.clock
     h = p.step
     capacity = kin.shape[0]
-    scratch = new_scratch(capacity)
+    scratch = new_scratch(capacity, 0 if contacts is None else contacts.max_cells_per_shot)
     n_inj = inj_times.size
     code = DONE
     while True:
@@ -1399,9 +1414,23 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             break
         if contacts is not None and n > 1 and int(clock[STEP]) % REORDER_EVERY == 0:
             reorder(kin, tag, n, REORDER_BOX_RADII * p.radius, sizes)
-        queue = drift(kin, tag, n, h, t, p, flow, drag, contacts, queue, counters, hist, ranges,
-                      impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
-                      scratch)
+        restart, n_waiting = 0.0, -1
+        while restart >= 0.0:  # (restart: the queue overflowed; drift goes on from there)
+            if restart > 0.0 or n_waiting >= 0:
+                times, ints = grow(queue[0], queue[1])
+                queue = (times, ints, queue[2])
+                queue[2][1] = 0
+            if impact_log is None and collision_log is None and trajectory_log is None:
+                # (pruned at compile time where the logs are None; where they are not, the
+                # branch is compiled with None for them, the kernel without logs' own drift)
+                restart, n_waiting = drift(kin, tag, n, h, t, p, flow, drag, contacts, queue,
+                                           counters, hist, ranges, None, None, None,
+                                           trajectory_shots, sizes, scratch, restart, n_waiting)
+            else:  # (a log's rows may need room: this drift may allocate)
+                restart, n_waiting = logging_drift(
+                    kin, tag, n, h, t, p, flow, drag, contacts, queue, counters, hist, ranges,
+                    impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch,
+                    restart, n_waiting)
         t += h
         clock[T] = t
         clock[STEP] += 1.0

@@ -30,14 +30,14 @@ from solver.simulation import kernel_inputs, kernel_switches
 # The shares, balanced by the CPU each callee's compile took (Table 2's runs' kernel, numba's
 # compile event listener, before drift took over release's call of waiting_in_order): kick 2.3 s
 # (with path_velocity), release 2.8 s (with waiting_in_order and wait_again), from_instant 0.8 s,
-# shot_collision 1.1 s; and schedule 3.2 s, to_instant 1.2 s, build_cells 0.9 s, reorder 0.9 s,
+# shot_collision 1.1 s; and schedule 3.2 s, to_instant 1.2 s, fill_cells 0.9 s, reorder 0.9 s,
 # plate_impact 0.8 s, _velocity_bounds 0.3 s, grow 0.2 s. Only drift and run are left for the
 # kernel's own compile (about 5 s). Order matters across the shares: a callee another share compiles
 # is loaded if it is in the cache by then, and compiled twice if not. So kick comes first (it
 # compiles path_velocity, which to_instant calls, in its first second; schedule leads the other
 # share), and shot_collision last (it calls to_instant, done by then in the other share).
 SHARES = (("kick", "release", "from_instant", "shot_collision"),
-          ("schedule", "to_instant", "build_cells", "reorder", "plate_impact",
+          ("schedule", "to_instant", "fill_cells", "reorder", "plate_impact",
            "_velocity_bounds", "grow"))
 
 
@@ -49,7 +49,7 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
     p, flow, drag, contacts, counters, sizes = (k.params, k.flow, k.drag, k.contacts,
                                                 k.counters, k.sizes)
     i, x = np.int64(0), 0.0
-    cells = (np.empty(0, np.int64),) * 3 + (np.ones(3, np.int64),)  # as build_cells returns
+    cells = (np.empty(0, np.int64),) * 3 + (np.ones(3, np.int64),)  # as fill_cells fills
     rows = np.empty(0, np.int64)  # fast, release's lists
     grid = (0.0,) * 10
     boxes = np.empty((6, 0))  # the shots' swept boxes, as drift makes them
@@ -65,7 +65,7 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
         "from_instant": (kin, tag, i, x, x, p, flow, drag, counters, sizes, (x, x, x)),
         "shot_collision": (kin, tag, i, i, x, x, p, flow, drag, contacts, counters, k.hist,
                            k.ranges, sizes),
-        "build_cells": (kin, i, x, x, x, i),
+        "fill_cells": (kin, i, x, x, x, i, rows, rows, rows, rows, rows),
         "reorder": (kin, tag, i, x, sizes),
         "plate_impact": (kin, tag, i, p, counters, k.hist, k.ranges, sizes),
         "_velocity_bounds": (kin, i),
