@@ -1136,7 +1136,7 @@ def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, his
             n_pending = pending_by_due(kin, tag, waiting, h, pending)
     if all_pairs:  # one cell holding every shot, in the order of the boxes' x_lo, for
         # schedule's first pass (release, before it, looks at the boxes, not the cells)
-        stable_argsort_into(boxes[0, :n], order, spare)
+        sort_by_buckets_into(boxes[0, :n], order, spare, candidates)
         start[1] = n
         cells = (cell_of[:n], order[:n], start, dims)
     schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, candidates, queue,
@@ -1266,6 +1266,60 @@ def stable_argsort(key):
 
 
 @njit_borrowing
+def insertion_sort(key, order, n, limit):
+    """Sort the rows order[:n] by key in place, by insertion (a move per inversion; equal keys
+    keep their order: stable), giving up past limit moves, the rows then a sorted head and the
+    rest as given. Returns whether it sorted them."""
+    moves = 0
+    for i in range(1, n):
+        j = i
+        row = order[i]
+        k = key[row]
+        while j > 0 and key[order[j - 1]] > k:  # (strictly: equal keys keep their order)
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = row
+        moves += i - j
+        if moves > limit:
+            return False
+    return True
+
+
+@njit_borrowing
+def sort_by_buckets_into(key, order, spare, counts):
+    """stable_argsort_into's permutation of float keys (+inf ones last), for keys spread over
+    their range: a counting sort into n - 1 buckets over the finite keys' range (stable), then
+    insertion within the buckets, O(n) where the keys' given order holds little of theirs. The
+    drift's boxes' x_lo are such keys: in the 2D reference scene 26 keys had 156 inversions (a
+    random order's), which cost the insertion 1,500 cycles a drift, and 3D's 106 keys 3,550,
+    where it gave up for the merge sort. spare, counts: room for n rows."""
+    n = key.size
+    lo, hi = np.inf, -np.inf
+    for i in range(n):
+        if key[i] < lo:
+            lo = key[i]
+        if key[i] > hi and key[i] < np.inf:
+            hi = key[i]
+    if not hi > lo:  # (fewer than two distinct finite keys)
+        stable_argsort_into(key, order, spare)
+        return
+    buckets = n - 1
+    scale = (buckets - 1) / (hi - lo)
+    for b in range(buckets + 1):
+        counts[b] = 0
+    for i in range(n):  # (the bucket grows with the key: the buckets are in the keys' order)
+        b = buckets - 1 if key[i] == np.inf else min(int((key[i] - lo) * scale), buckets - 1)
+        spare[i] = b
+        counts[b + 1] += 1
+    for b in range(buckets):
+        counts[b + 1] += counts[b]
+    for i in range(n):  # (in row order within a bucket: stable)
+        order[counts[spare[i]]] = i
+        counts[spare[i]] += 1
+    insertion_sort(key, order, n, n * n)
+
+
+@njit_borrowing
 def stable_argsort_into(key, order, spare):
     """stable_argsort into order[:key.size], without allocating (spare: as much room).
 
@@ -1278,18 +1332,7 @@ def stable_argsort_into(key, order, spare):
     into = order
     for i in range(n):
         into[i] = i
-    moves = 0
-    for i in range(1, n):
-        j = i
-        k = key[i]
-        while j > 0 and key[into[j - 1]] > k:  # (strictly: equal keys keep their order)
-            into[j] = into[j - 1]
-            j -= 1
-        into[j] = i
-        moves += i - j
-        if moves > INSERTION_MOVES * n:
-            break
-    if moves <= INSERTION_MOVES * n:
+    if insertion_sort(key, into, n, INSERTION_MOVES * n):
         return
     width = 1
     while width < n:

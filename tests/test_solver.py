@@ -567,6 +567,24 @@ def test_stable_argsort_is_numpys_stable_argsort():
         assert np.array_equal(stable_argsort(key), np.argsort(key, kind="mergesort")), n
 
 
+def test_the_bucket_sort_of_the_boxes_gives_the_stable_sort():
+    # drift orders the boxes by x_lo with sort_by_buckets_into: the same permutation as a stable
+    # sort, on spread keys, ties, empty boxes' +inf and keys bunched into one bucket
+    import numpy as np
+
+    from solver.kernel import sort_by_buckets_into
+
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 2, 3, 26, 106, 1000):
+        for key in (rng.normal(size=n), np.round(rng.normal(size=n), 1),
+                    np.where(rng.random(n) < 0.2, np.inf, rng.normal(size=n)),
+                    np.concatenate([rng.normal(size=n - n // 2), [1e9] * (n // 2)]),
+                    np.full(n, 3.0)):
+            order, spare, counts = (np.empty(n, np.int64) for _ in range(3))
+            sort_by_buckets_into(key, order, spare, counts)
+            assert np.array_equal(order, np.argsort(key, kind="stable")), n
+
+
 def test_the_warm_up_types_each_callee_as_the_kernel_calls_it():
     # compiling the default kernel (tests/conftest.py) saved each callee to numba's cache under
     # the types drift and run pass it: solver.warmup's stand-ins find every one of them there
