@@ -51,8 +51,10 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
+from types import MappingProxyType
 
 import numba
 import numpy as np
@@ -528,7 +530,13 @@ class FlowTable:
     def arrays(self) -> tuple:
         """(nodes, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale,
         inverse_grading): the argument of `interpolate`, with the constants its lookup would
-        otherwise divide by or exponentiate per call (no division on its chain but the log)."""
+        otherwise divide by or exponentiate per call (no division on its chain but the log).
+        Made once per table (every run of a scene asks for it)."""
+        if "_arrays" not in self.__dict__:
+            object.__setattr__(self, "_arrays", self._make_arrays())
+        return self.__dict__["_arrays"]
+
+    def _make_arrays(self) -> tuple:
         g = float(self.grading)
         return (
             self.nodes,
@@ -765,11 +773,13 @@ def jet_table_covers(r_max: float, z_max: float) -> bool:
     return r_max <= JET_TABLE_R_MAX and z_max <= JET_TABLE_Z_MAX
 
 
-def jet_table_arguments() -> tuple[tuple, dict]:
+@lru_cache(maxsize=1)
+def jet_table_arguments() -> tuple[tuple, Mapping]:
     """(args, kwargs) of `flow_table_for` that give the jet table (k = 1, from the plate)."""
     return ((1.0, JET_TABLE_R_MAX, 0.0, JET_TABLE_Z_MAX),
-            {"nr": JET_TABLE_NR, "nz": JET_TABLE_NZ,
-             "grading": default_grading(0.0, JET_TABLE_Z_MAX, JET_TABLE_WALL_SCALE)})
+            MappingProxyType({"nr": JET_TABLE_NR, "nz": JET_TABLE_NZ,
+                              "grading": default_grading(0.0, JET_TABLE_Z_MAX,
+                                                         JET_TABLE_WALL_SCALE)}))
 
 
 def print_default_errors(samples: int = 6000) -> None:

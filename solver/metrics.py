@@ -7,6 +7,7 @@ them (``outputs.events``, ``outputs.trajectories``).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -78,8 +79,10 @@ def log_row(log, row) -> None:
         log.append(value)
 
 
+@functools.lru_cache(maxsize=64)
 def histogram_ranges(half_width: float, velocity_max: float, height_max: float) -> np.ndarray:
-    """(7, 2) bin range of each histogram, in the histogram's units (mm, m/s)."""
+    """(7, 2) bin range of each histogram, in the histogram's units (mm, m/s). Cached, and
+    shared by the runs of a study: the kernel and the histograms only read it."""
     w = half_width * 1e3
     return np.array([
         [-w, w],  # impact_x, mm

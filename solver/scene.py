@@ -256,6 +256,7 @@ def with_paths(scene: Mapping, assignments: Mapping[str, Any]) -> dict:
     return out
 
 
+SCHEMA_ORDER = {path: place for place, path in enumerate(SCHEMA)}
 # every proper prefix of a schema key ("nozzle", "outputs", ...): the keys that are sections
 SECTIONS = frozenset(key.rsplit(".", k)[0] for key in SCHEMA for k in range(1, key.count(".") + 1))
 
@@ -515,10 +516,10 @@ def _validated(given_tree: Mapping) -> Scene:
     values = dict(default_values)
     source = {key: dict(part) if type(part) is dict else part
               for key, part in default_source.items()}
-    for path in SCHEMA:  # in the schema's order: a scene's first error is the same every time
-        if path in given:
-            values[path] = _check_value(path, given[path], SCHEMA[path])
-            _set(source, path, _copied(values[path]))
+    for path in sorted(given, key=SCHEMA_ORDER.__getitem__):  # in the schema's order: a
+        # scene's first error is the same every time
+        values[path] = _check_value(path, given[path], SCHEMA[path])
+        _set(source, path, _copied(values[path]))
     # the given values' slips: no default is one (_checked_defaults)
     return _build(values, source, unit_slips({path: values[path] for path in given}))
 
