@@ -1058,9 +1058,9 @@ def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, his
     Returns (-1, n_waiting) when done, else (t, n_waiting): the queue overflowed at drift time
     t, every shot is there, and run grows the queue and calls again with both (n_waiting: how
     many shots waited at the drift's start, in scratch.waiting). So drift allocates nothing,
-    and numba counts no references at its calls (njit_borrowing): 73 a call were 5 % of the
-    2D reference scene's kernel. With event logs, whose rows may need room, it is compiled
-    with them (logging_drift)."""
+    and numba counts no references at its calls (njit_borrowing): 73 a call, the 2D reference
+    scene's kernel ran 3 % faster without them. With event logs, whose rows may need room, it
+    is compiled with them (logging_drift)."""
     times, ints, size = queue
     (boxes, gaps, candidates, near, nearby, listed, fast, order, spare, held, emitted, waiting,
      leaving, no_cells, cell_of, start, dims, _, pending, grid_cell_of, grid_order, grid_start,
