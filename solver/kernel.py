@@ -26,6 +26,8 @@ import math
 from collections import namedtuple
 
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from solver import metrics as M
 from solver.contacts import (
@@ -1255,6 +1257,36 @@ drift = njit_borrowing(_drift)
 logging_drift = njit(_drift)  # (a log's rows may need room: the one allocation, with logs on)
 
 
+def drift_for_logs(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist,
+                   ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
+                   scratch, start_time, n_waiting):
+    """drift without event logs, logging_drift with any: chosen by the logs' types when run
+    compiles (overload below), so that a kernel compiles the one it calls (numba compiles both
+    branches of a test on a log that is not None)."""
+    one = drift if (impact_log is None and collision_log is None
+                    and trajectory_log is None) else logging_drift
+    return one(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
+               impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch,
+               start_time, n_waiting)
+
+
+@overload(drift_for_logs)
+def _drift_for_logs(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist,
+                    ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
+                    scratch, start_time, n_waiting):
+    logged = not all(isinstance(log, types.NoneType)
+                     for log in (impact_log, collision_log, trajectory_log))
+    one = logging_drift if logged else drift
+
+    def call(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
+             impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch,
+             start_time, n_waiting):
+        return one(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist,
+                   ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
+                   scratch, start_time, n_waiting)
+    return call
+
+
 @njit
 def stable_argsort(key):
     """The permutation that sorts key, equal keys in their given order: np.argsort(key,
@@ -1463,17 +1495,10 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
                 times, ints = grow(queue[0], queue[1])
                 queue = (times, ints, queue[2])
                 queue[2][1] = 0
-            if impact_log is None and collision_log is None and trajectory_log is None:
-                # (pruned at compile time where the logs are None; where they are not, the
-                # branch is compiled with None for them, the kernel without logs' own drift)
-                restart, n_waiting = drift(kin, tag, n, h, t, p, flow, drag, contacts, queue,
-                                           counters, hist, ranges, None, None, None,
-                                           trajectory_shots, sizes, scratch, restart, n_waiting)
-            else:  # (a log's rows may need room: this drift may allocate)
-                restart, n_waiting = logging_drift(
-                    kin, tag, n, h, t, p, flow, drag, contacts, queue, counters, hist, ranges,
-                    impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch,
-                    restart, n_waiting)
+            restart, n_waiting = drift_for_logs(
+                kin, tag, n, h, t, p, flow, drag, contacts, queue, counters, hist, ranges,
+                impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch,
+                restart, n_waiting)
         t += h
         clock[T] = t
         clock[STEP] += 1.0

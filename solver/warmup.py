@@ -36,9 +36,10 @@ from solver.simulation import kernel_inputs, kernel_switches
 # is loaded if it is in the cache by then, and compiled twice if not. So kick comes first (it
 # compiles path_velocity, which to_instant calls, in its first second; schedule leads the other
 # share), and shot_collision last (it calls to_instant, done by then in the other share).
-SHARES = (("kick", "release", "from_instant", "shot_collision"),
+SHARES = (("kick", "release", "from_instant", "shot_collision", "sort_by_buckets_into",
+           "pending_by_due"),
           ("schedule", "to_instant", "fill_cells", "reorder", "plate_impact",
-           "_velocity_bounds", "grow"))
+           "_velocity_bounds", "grow", "covers_pending", "to_release_event"))
 
 
 def callee_arguments(scene: Mapping) -> dict[str, tuple]:
@@ -70,6 +71,10 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
         "plate_impact": (kin, tag, i, p, counters, k.hist, k.ranges, sizes),
         "_velocity_bounds": (kin, i),
         "grow": (times, ints),
+        "sort_by_buckets_into": (gaps, rows, rows, rows),
+        "pending_by_due": (kin, tag, rows, x, rows),
+        "covers_pending": (kin, tag, i, rows, i, i, x, sizes),
+        "to_release_event": (kin, tag, i, x, p, sizes, boxes),
     }
 
 
