@@ -1491,7 +1491,7 @@ def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, co
             reorder(kin, tag, n, REORDER_BOX_RADII * p.radius, sizes)
         restart, n_waiting = 0.0, -1
         while restart >= 0.0:  # (restart: the queue overflowed; drift goes on from there)
-            if restart > 0.0 or n_waiting >= 0:
+            if n_waiting >= 0:  # (a drift call before this one: it returned for room)
                 times, ints = grow(queue[0], queue[1])
                 queue = (times, ints, queue[2])
                 queue[2][1] = 0
