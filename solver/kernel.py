@@ -1004,13 +1004,29 @@ def wait_again(kin, tag, i, h, p):
 
 
 @njit_borrowing
-def to_release_event(kin, tag, i, h, p, sizes, boxes):
-    """Shot i, LEAVING in flight from its due time, is out of the searches again until a
-    RELEASE event at its due time: the contacts queued for it are stale (version), and its box is
-    empty; schedule queues the event."""
-    tag[i, VERSION] += 1
-    kin[i, LOCAL_TIME] = h
-    sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+def to_release_events(kin, tag, pending, first, last, h, p, sizes, boxes):
+    """The shots pending[first:last], LEAVING in flight from their due times, are out of the
+    searches again until a RELEASE event at each one's due time: the contacts queued for them
+    are stale (version), and their boxes are empty; schedule queues the events."""
+    for q in range(first, last):
+        i = pending[q]
+        tag[i, VERSION] += 1
+        kin[i, LOCAL_TIME] = h
+        sweep_box(kin, boxes, i, h, radius_of(p, sizes, i))
+
+
+@njit
+def leave_due(kin, tag, pending, first, last, until, t_step, trajectory_log,
+              trajectory_shots):
+    """Of the shots pending[first:last] (by due time), those due by drift time until have left
+    the nozzle: their spots stayed clear. Returns the first not due yet."""
+    while first < last and kin[pending[first], SYNC] <= until:
+        tag[pending[first], HELD] = 0
+        if trajectory_log is not None:
+            log_releases(kin, tag, pending[first:first + 1], t_step, trajectory_log,
+                         trajectory_shots)
+        first += 1
+    return first
 
 
 @njit
@@ -1144,8 +1160,8 @@ def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, his
     schedule(kin, tag, np.int64(0), n, h, p, contacts, cells, boxes, gaps, candidates, queue,
              np.bool_(True), fast, n_fast, grid, sizes)
     if size[1]:  # the queue overflowed: run grows it, and drift schedules again
-        for q in range(first_pending, n_pending):  # (as after a re-grid, below)
-            to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
+        to_release_events(kin, tag, pending, first_pending, n_pending, h, p, sizes, boxes)  # (as
+        # after a re-grid, below)
         return start_time, n_waiting
     restart = -1.0
     events = 0
@@ -1153,12 +1169,9 @@ def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, his
         t, i, j, vi, vj = pop(times, ints, size)
         if tag[i, VERSION] != vi or (j >= 0 and tag[j, VERSION] != vj):
             continue  # stale: one of the shots has had another contact since
-        while first_pending < n_pending and kin[pending[first_pending], SYNC] <= t:
-            tag[pending[first_pending], HELD] = 0  # due, and its spot stayed clear: left
-            if trajectory_log is not None:
-                log_releases(kin, tag, pending[first_pending:first_pending + 1], t_step,
-                             trajectory_log, trajectory_shots)
-            first_pending += 1
+        if first_pending < n_pending:
+            first_pending = leave_due(kin, tag, pending, first_pending, n_pending, t, t_step,
+                                      trajectory_log, trajectory_shots)
         events += 1
         if events > EVENTS_PER_SHOT_LIMIT * n:
             counters[M.EVENT_LIMIT_HITS] += 1.0
@@ -1225,9 +1238,10 @@ def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, his
                     count_nearby += 1
                 if first_pending < n_pending and covers_pending(
                         kin, tag, k, pending, first_pending, n_pending, 2.0 * p.radius, sizes):
-                    for q in range(first_pending, n_pending):  # back to RELEASE events, at
-                        # which release looks again (as if they had stood from the start)
-                        to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
+                    to_release_events(kin, tag, pending, first_pending, n_pending, h, p, sizes,
+                                      boxes)  # back to RELEASE events, at which release looks
+                    # again (as if they had stood from the start)
+                    for q in range(first_pending, n_pending):
                         schedule(kin, tag, pending[q], pending[q] + 1, h, p, contacts, cells,
                                  boxes, gaps, candidates, queue, np.bool_(False), fast,
                                  n_fast, grid, sizes)
@@ -1238,15 +1252,13 @@ def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, his
             restart = t
             break
     if restart >= 0.0:  # run grows the queue, and drift re-grids from restart
-        for q in range(first_pending, n_pending):  # (the search may change with the re-grid)
-            to_release_event(kin, tag, pending[q], h, p, sizes, boxes)
+        to_release_events(kin, tag, pending, first_pending, n_pending, h, p, sizes, boxes)  # (the
+        # search may change with the re-grid)
         for k in range(n):
             advance(kin, k, restart)
         return restart, n_waiting
-    for q in range(first_pending, n_pending):  # due, and their spots stayed clear: left
-        tag[pending[q], HELD] = 0
-        if trajectory_log is not None:
-            log_releases(kin, tag, pending[q:q + 1], t_step, trajectory_log, trajectory_shots)
+    leave_due(kin, tag, pending, first_pending, n_pending, np.inf, t_step, trajectory_log,
+              trajectory_shots)  # (the rest: all due within the drift)
     for i in range(n):
         advance(kin, i, h)
         kin[i, LOCAL_TIME] = 0.0

@@ -39,7 +39,7 @@ from solver.simulation import kernel_inputs, kernel_switches
 SHARES = (("kick", "release", "from_instant", "shot_collision", "sort_by_buckets_into",
            "pending_by_due"),
           ("schedule", "to_instant", "fill_cells", "reorder", "plate_impact",
-           "_velocity_bounds", "grow", "covers_pending", "to_release_event"))
+           "_velocity_bounds", "grow", "covers_pending", "to_release_events"))
 
 
 def callee_arguments(scene: Mapping) -> dict[str, tuple]:
@@ -74,7 +74,7 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
         "sort_by_buckets_into": (gaps, rows, rows, rows),
         "pending_by_due": (kin, tag, rows, x, rows),
         "covers_pending": (kin, tag, i, rows, i, i, x, sizes),
-        "to_release_event": (kin, tag, i, x, p, sizes, boxes),
+        "to_release_events": (kin, tag, rows, i, i, x, p, sizes, boxes),
     }
 
 
