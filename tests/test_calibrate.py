@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from scipy import stats
 
 from doe.calibrate import CalibrationError, calibrate, load_calibration
 from doe.cli import main
@@ -147,14 +148,19 @@ def test_the_solver_recovers_the_exit_velocity_it_was_run_at():
 @solver_runs
 def test_the_shipped_example_recovers_its_known_answers(tmp_path, capsys):
     """studies/calibrate_exit_velocity.yaml: its illustrative measurements were made at 32, 30,
-    28 and 26 m/s (its comment); the command gives each inside its interval."""
+    28 and 26 m/s (its comment); the command gives each within its sampling error."""
     assert main(["calibrate", str(EXAMPLE), "--out", str(tmp_path)]) == 0
     import pandas as pd
 
     table = pd.read_csv(tmp_path / "exit_velocity" / "parameters.csv")
     made_at = {2.0: 32.0, 4.0: 30.0, 6.0: 28.0, 8.0: 26.0}
+    assert len(table) == len(made_at)
+    # four fits at once: each row's own 95 % interval misses one of four about a fifth of the
+    # time for a correct fit (and any change to the solver's last bits redraws them), so the
+    # four together are held at 99 % (Bonferroni: each within 3.02 of its standard deviations)
+    z = stats.norm.ppf(1 - 0.01 / (2 * len(made_at)))
     for row in table.itertuples():
-        assert row.ci_low < made_at[row._1] < row.ci_high
+        assert abs(row.value - made_at[row._1]) < z * row.std
     assert (tmp_path / "exit_velocity" / "calibration.png").stat().st_size > 10_000
 
 
