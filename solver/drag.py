@@ -45,6 +45,35 @@ def drag_rate(slip_speed: float, diameter: float, air_density: float, air_viscos
         inertia_factor * 0.75 * density_ratio * air_viscosity / air_density) / (diameter * diameter)
 
 
+NEAR_RATIO = 1e-2  # drag_rate_near's series: |(slip / near slip)^2 - 1| below this
+# (1 + d)^0.35 = (slip ratio)^0.7 by its binomial series to d^5: truncation 2.4e-14 at |d| 1e-2
+NEAR_SERIES = (0.35, 0.35 * -0.65 / 2, 0.35 * -0.65 * -1.65 / 6,
+               0.35 * -0.65 * -1.65 * -2.65 / 24, 0.35 * -0.65 * -1.65 * -2.65 * -3.65 / 120)
+
+
+@njit
+def drag_rate_near(slip_squared: float, near_slip_squared: float, near_rate: float,
+                   near_reynolds: float, diameter: float, air_density: float,
+                   air_viscosity: float, inertia_factor: float, density_ratio: float) -> float:
+    """drag_rate at the slip speed sqrt(slip_squared), from its rate and Re at a nearby slip.
+
+    Between the Stokes and Newton ranges the rate is the Stokes rate plus a part in Re^0.7, so
+    at a slip near the known one that part scales by the slip ratio^0.7, which a short series
+    gives with no libm call and no square root: the kick's midpoint rate (its slip differs by
+    about a thousandth) spent two of the kick's libm calls on it. Elsewhere, drag_rate itself.
+    """
+    if RE_STOKES * (1.0 + NEAR_RATIO) <= near_reynolds < RE_NEWTON / (1.0 + NEAR_RATIO):
+        d = slip_squared / near_slip_squared - 1.0  # (near_slip_squared > 0: Re > 0)
+        if abs(d) < NEAR_RATIO:
+            c1, c2, c3, c4, c5 = NEAR_SERIES
+            stokes = 24.0 * (inertia_factor * 0.75 * density_ratio * air_viscosity
+                             / air_density) / (diameter * diameter)
+            return stokes + (near_rate - stokes) * (
+                1.0 + d * (c1 + d * (c2 + d * (c3 + d * (c4 + d * c5)))))
+    return drag_rate(math.sqrt(slip_squared), diameter, air_density, air_viscosity,
+                     inertia_factor, density_ratio)
+
+
 def inertia_factor(density_ratio: float, added_mass: bool) -> float:
     """2/(2 + rho*) with the added-mass force of eq. (1), 1 without it."""
     return 2.0 / (2.0 + density_ratio) if added_mass else 1.0

@@ -37,7 +37,7 @@ from solver.contacts import (
     pair_time_of_impact,
     plate_time_of_impact,
 )
-from solver.drag import drag_rate, relax_factor
+from solver.drag import drag_rate, drag_rate_near, relax_factor
 from solver.flow import interpolate
 from solver.jit import njit, njit_borrowing
 from solver.queue import grow, pop, push
@@ -248,9 +248,9 @@ def kicked_by(wx, wy, wz, rate, reynolds, vx, vy, vz, h, p, drag, diameter, midp
         mx = wx - (wx * rate + p.gx) * phi
         my = wy - (wy * rate + p.gy) * phi
         mz = wz - (wz * rate + p.gz) * phi
-        rate = drag_rate(math.sqrt(mx * mx + my * my + mz * mz), diameter,
-                         drag.air_density, drag.air_viscosity, drag.inertia_factor,
-                         drag.density_ratio)
+        rate = drag_rate_near(mx * mx + my * my + mz * mz, wx * wx + wy * wy + wz * wz, rate,
+                              reynolds, diameter, drag.air_density, drag.air_viscosity,
+                              drag.inertia_factor, drag.density_ratio)
     phi = relax_factor(rate, h)
     return (vx + (wx * rate + p.gx) * phi, vy + (wy * rate + p.gy) * phi,
             vz + (wz * rate + p.gz) * phi, reynolds)

@@ -13,7 +13,7 @@ import solver.simulation as simulation
 from doe.verify import perry_green_cd
 from solver import SceneError, simulate
 from solver.contacts import collide
-from solver.drag import drag_coefficient, relax_factor
+from solver.drag import drag_coefficient, drag_rate, drag_rate_near, relax_factor
 from solver.flow import jet_velocity
 from solver.nozzle import jet_parameters
 from solver.scene import load_scene
@@ -84,6 +84,22 @@ def test_drag_law_regimes_and_switch_points():
                                                                                       abs=5e-4)
     assert 1 - drag_coefficient(1000.0) / drag_coefficient(1000 - 1e-9) == pytest.approx(
         0.0043, abs=5e-4)
+
+
+def test_the_nearby_drag_rate_is_the_drag_law():
+    # drag_rate_near's series (the kick's midpoint) against the law at the slip itself: in
+    # every range, at the ranges' ends and at the series' edge (|d| 1e-2, then the law)
+    air = (1.2, 1.8e-5, 0.0003, 1.0 / (2.0 + 1.2 / 7800), 1.2 / 7800)
+    d, rho_over_mu = air[2], air[0] / air[1]
+    for near_re in [0.05, 0.1, 0.101, 0.2, 3.0, 80.0, 989.0, 990.1, 1000.0, 3e4]:
+        near_slip = near_re / (d * rho_over_mu)
+        near_rate = drag_rate(near_slip, d, *air[:2], *air[3:])
+        for ratio_sq in [1.0, 1 + 1e-6, 1 - 3e-3, 1 + 9.99e-3, 1 - 9.99e-3, 1.0101, 0.5, 4.0]:
+            slip = near_slip * np.sqrt(ratio_sq)
+            law = drag_rate(slip, d, *air[:2], *air[3:])
+            near = drag_rate_near(slip**2, near_slip**2, near_rate, near_re, d, *air[:2],
+                                  *air[3:])
+            assert near == pytest.approx(law, rel=3e-15), (near_re, ratio_sq)
 
 
 def test_relax_factor_series_matches_the_exact_weight():
