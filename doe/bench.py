@@ -1120,8 +1120,27 @@ def _environment() -> str:
     from doe.dataset import measured_stamp
 
     load = "/".join(f"{v:.2f}" for v in os.getloadavg())
-    return (f"{measured_stamp()}, {os.cpu_count()} cores, load average {load} (1/5/15 min) at "
-            f"the start, Python {platform.python_version()}, numba {numba.__version__}")
+    return (f"{measured_stamp()}, {os.cpu_count()} cores ({cpu_model()}), load average {load} "
+            f"(1/5/15 min) at the start, Python {platform.python_version()}, numba "
+            f"{numba.__version__}")
+
+
+def cpu_model() -> str:
+    """The processor, as Linux names it (model name, family, model and clock), else as the
+    platform module does: the same code runs up to 2x faster on one machine than on another,
+    so a figure is only comparable with its machine's."""
+    try:
+        info = dict(line.split(":", 1) for line in
+                    Path("/proc/cpuinfo").read_text().splitlines() if ":" in line)
+    except OSError:
+        return platform.processor() or platform.machine()
+    info = {key.strip(): value.strip() for key, value in info.items()}
+    parts = [f"family {info['cpu family']}, model {info['model']}" if "cpu family" in info
+             and "model" in info else "", f"{float(info['cpu MHz']):.0f} MHz"
+             if "cpu MHz" in info else ""]
+    details = ", ".join(part for part in parts if part)
+    name = info.get("model name", platform.processor() or platform.machine())
+    return f"{name}, {details}" if details else name
 
 
 def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Section:
