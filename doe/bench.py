@@ -1127,8 +1127,8 @@ def _environment() -> str:
 
 def cpu_model() -> str:
     """The processor, as Linux names it (model name, family, model and clock), else as the
-    platform module does: the same code runs up to 2x faster on one machine than on another,
-    so a figure is only comparable with its machine's."""
+    platform module does: the same code ran 1.8-3.7x slower on one machine than on another, so
+    a figure is only comparable with its machine's."""
     try:
         info = dict(line.split(":", 1) for line in
                     Path("/proc/cpuinfo").read_text().splitlines() if ":" in line)

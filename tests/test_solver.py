@@ -89,17 +89,15 @@ def test_drag_law_regimes_and_switch_points():
 def test_the_nearby_drag_rate_is_the_drag_law():
     # drag_rate_near's series (the kick's midpoint) against the law at the slip itself: in
     # every range, at the ranges' ends and at the series' edge (|d| 1e-2, then the law)
-    air = (1.2, 1.8e-5, 0.0003, 1.0 / (2.0 + 1.2 / 7800), 1.2 / 7800)
-    d, rho_over_mu = air[2], air[0] / air[1]
+    diameter, rho, mu, ratio = 0.3e-3, 1.2, 1.8e-5, 1.2 / 7800
+    shot = (diameter, rho, mu, 1.0 / (2.0 + ratio), ratio)  # drag_rate's arguments after slip
     for near_re in [0.05, 0.1, 0.101, 0.2, 3.0, 80.0, 989.0, 990.1, 1000.0, 3e4]:
-        near_slip = near_re / (d * rho_over_mu)
-        near_rate = drag_rate(near_slip, d, *air[:2], *air[3:])
+        near_slip = near_re * mu / (rho * diameter)
+        near_rate = drag_rate(near_slip, *shot)
         for ratio_sq in [1.0, 1 + 1e-6, 1 - 3e-3, 1 + 9.99e-3, 1 - 9.99e-3, 1.0101, 0.5, 4.0]:
             slip = near_slip * np.sqrt(ratio_sq)
-            law = drag_rate(slip, d, *air[:2], *air[3:])
-            near = drag_rate_near(slip**2, near_slip**2, near_rate, near_re, d, *air[:2],
-                                  *air[3:])
-            assert near == pytest.approx(law, rel=3e-15), (near_re, ratio_sq)
+            near = drag_rate_near(slip**2, near_slip**2, near_rate, near_re, *shot)
+            assert near == pytest.approx(drag_rate(slip, *shot), rel=3e-15), (near_re, ratio_sq)
 
 
 def test_relax_factor_series_matches_the_exact_weight():
