@@ -24,6 +24,9 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
   memory of 1e4, 1e5 and 1e6 shots; a dense jet (ten times the flow) at 1e4 and 1e5 shots, its
   cost per shot-step against the shots in flight.
 * ``sobol`` (opt-in, minutes): a 3072-run Sobol study over Table 2 (N = 256, second order).
+* ``against`` (with ``--against PATH``): the reference scenes run by this code and by another
+  checkout (an earlier commit, say) in pairs of processes at once, one per core: the ratio of
+  two versions on a machine whose speed drifts within minutes.
 """
 
 from __future__ import annotations
@@ -52,9 +55,9 @@ from solver.step import DEFAULT_TOLERANCE
 REFERENCE = {"dimension": 2, "shots": 250, "seed": 1}
 REFERENCE_3D = {**REFERENCE, "dimension": 3}
 PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline", "large",
-         "sobol")
+         "sobol", "against")
 DEFAULT_PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline")
-OPT_IN = ("large", "sobol")
+OPT_IN = ("large", "sobol", "against")
 SCALING_TARGETS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
 SCALING_TIME_S = 0.004  # simulated time of a scaling run: 20 steps, the cloud falls ~110 mm
 SCALING_STEP_US = 200.0  # fixed, so that every cloud takes the same steps whatever its spread
@@ -1143,7 +1146,99 @@ def cpu_model() -> str:
     return f"{name}, {details}" if details else name
 
 
-def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Section:
+# the against part's child: only `solver.simulate` and its timings, which every version has, run
+# from the checkout given in argv[1] (first on sys.path): one JSON line of medians per scene
+AGAINST_CHILD = """
+import json, statistics, sys, time
+sys.path.insert(0, sys.argv[1])
+from solver import simulate
+runs, scenes = int(sys.argv[2]), json.loads(sys.argv[3])
+for scene in scenes:
+    simulate(scene)
+for scene in scenes:
+    whole, kernel = [], []
+    for _ in range(runs):
+        start = time.perf_counter()
+        result = simulate(scene)
+        whole.append(time.perf_counter() - start)
+        kernel.append(result.timings["kernel"])
+    print(json.dumps({"whole_s": statistics.median(whole), "kernel_s": statistics.median(kernel),
+                      "kernel_min_s": min(kernel), "shots": result.metrics["shots"]}))
+"""
+
+
+def _checkout_name(root: Path) -> str:
+    """A checkout's commit (and whether it has changes), else its path."""
+    git = ["git", "-C", str(root)]
+    try:
+        commit = subprocess.run(git + ["log", "-1", "--format=%h"], capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = subprocess.run(git + ["status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return str(root)
+    return f"{commit}{' with uncommitted changes' if dirty else ''} ({root})"
+
+
+def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
+    """The reference scenes (2D, 3D) by this checkout and by another, each round one process of
+    each at once, pinned one per core and swapping cores the next round, so that both see the
+    machine's drift alike (where pinning is not possible: one after the other, alternating).
+    Per scene: the medians over rounds of each side's median, and of the per-round ratios."""
+    other = Path(other).resolve()
+    here = Path(__file__).resolve().parent.parent
+    scenes = [REFERENCE, REFERENCE_3D]
+    pinned = hasattr(os, "sched_setaffinity") and (os.cpu_count() or 1) >= 2
+    got: dict[str, list[list[dict]]] = {"this": [], "other": []}
+    for r in range(rounds):
+        sides = {"this": here, "other": other}
+        procs = {}
+        for k, (side, root) in enumerate(sides.items()):
+            cmd = [sys.executable, "-c", AGAINST_CHILD, str(root), str(runs), json.dumps(scenes)]
+            procs[side] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                           text=True)
+            if pinned:
+                os.sched_setaffinity(procs[side].pid, {(k + r) % 2})
+            else:
+                procs[side].wait()
+        for side, proc in procs.items():
+            out, err = proc.communicate()
+            if proc.returncode != 0:
+                raise RuntimeError(f"bench against: the {side} checkout's run failed:\n"
+                                   f"{err[-3000:]}")
+            got[side].append([json.loads(line) for line in out.splitlines()
+                              if line.startswith("{")])
+    rows, table = [], []
+    for n, label in enumerate(("reference 2D (Table 1)", "reference 3D (Table 1)")):
+        this = [run[n] for run in got["this"]]
+        that = [run[n] for run in got["other"]]
+        row = {"scene": label, "shots": this[0]["shots"]}
+        for key in ("whole_s", "kernel_s", "kernel_min_s"):
+            row[f"this_{key}"] = statistics.median(x[key] for x in this)
+            row[f"other_{key}"] = statistics.median(x[key] for x in that)
+            row[f"speedup_{key}"] = statistics.median(y[key] / x[key]
+                                                      for x, y in zip(this, that, strict=True))
+        rows.append(row)
+        table.append([label, _ms(row["other_whole_s"]), _ms(row["this_whole_s"]),
+                      f"{row['speedup_whole_s']:.3f}", f"{row['speedup_kernel_s']:.3f}",
+                      f"{row['speedup_kernel_min_s']:.3f}", f"{row['shots']:.0f}"])
+    how = ("one process of each at once, pinned one per core, swapping cores each round" if pinned
+           else "one process after the other, alternating")
+    body = "\n".join([
+        f"This code: {_checkout_name(here)}. Against: {_checkout_name(other)}. {rounds} rounds, "
+        f"{how}; each process runs each scene {runs} times after a warm-up run. 'time per "
+        "scene' is the median over rounds of each process's median; a speedup is the median over "
+        "rounds of the round's ratio (the other's time over this one's: above 1, this code is "
+        "faster), of the whole simulate() call, the kernel's median and the kernel's minimum.",
+        "",
+        _table(["scene", "against: time per scene", "this: time per scene", "speedup (whole)",
+                "speedup (kernel)", "speedup (kernel minimum)", "shots"], table),
+    ])
+    return Section("against", "This code against another checkout", body, rows)
+
+
+def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path,
+              against: Path | None = None) -> Section:
     rep = repeats
     if part == "scene":
         return scene_part(rep or (3 if quick else INTERLEAVED_REPEATS))
@@ -1170,27 +1265,36 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path) -> Sec
         return large_part(repeats=rep or 3)
     if part == "sobol":
         return sobol_part(N=32 if quick else 256)
+    if part == "against":  # (run_bench checks that against is given)
+        return against_part(against, rounds=2 if quick else 6, runs=rep or (5 if quick else 40))
     raise ValueError(f"unknown bench part {part!r}; parts: {', '.join(PARTS)}")
 
 
 def run_bench(parts: Sequence[str] | None = None, out_dir: str | Path = "results/bench",
               quick: bool = False, repeats: int | None = None,
-              note: Callable[[str], None] = print) -> Path:
-    """Run the parts (default: all but the opt-in ones), write ``<out>/<part>.md`` (+ .csv,
-    figures) and ``<out>/summary.md`` with the latest of every part. Returns summary's path."""
+              note: Callable[[str], None] = print, against: str | Path | None = None) -> Path:
+    """Run the parts (default: all but the opt-in ones; with ``against``, another checkout,
+    only the ``against`` part), write ``<out>/<part>.md`` (+ .csv, figures) and
+    ``<out>/summary.md`` with the latest of every part. Returns summary's path."""
     import pandas as pd
 
     out_dir = Path(out_dir)
+    parts = list(parts or (["against"] if against is not None else DEFAULT_PARTS))
+    if against is not None and "against" not in parts:
+        parts.append("against")
+    if "against" in parts and against is None:
+        raise ValueError("bench part 'against' needs --against PATH (another checkout)")
     out_dir.mkdir(parents=True, exist_ok=True)
-    parts = list(parts or DEFAULT_PARTS)
     command = "peen-doe bench" + (" --quick" if quick else "") + (
         f" --repeats {repeats}" if repeats else "") + (
-        "" if parts == list(DEFAULT_PARTS) else " " + " ".join(f"--only {p}" for p in parts))
+        "" if parts == list(DEFAULT_PARTS) else " " + " ".join(f"--only {p}" for p in parts)
+    ) + (f" --against {against}" if against is not None else "")
     for part in parts:
         env = _environment()
         note(f"bench {part} ...")
         start = time.perf_counter()
-        section = _run_part(part, quick, repeats, out_dir)
+        section = _run_part(part, quick, repeats, out_dir,
+                            None if against is None else Path(against))
         section.seconds = time.perf_counter() - start
         load = "/".join(f"{v:.2f}" for v in os.getloadavg())
         figs = "".join(f"\n\n![{p.stem}]({p.name})" for p in section.figures)

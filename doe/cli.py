@@ -194,8 +194,9 @@ def _add_bench(subparsers: argparse._SubParsersAction) -> None:
         description="Benchmarks of the solver and the study runner, medians of repeated runs "
                     "interleaved in one invocation. Writes <out>/<part>.md (+ csv, plots) and "
                     "<out>/summary.md (the latest of every part) and prints each part. "
-                    f"Default parts: {', '.join(DEFAULT_PARTS)}; opt-in (minutes each): "
-                    f"{', '.join(OPT_IN)}.")
+                    f"Default parts: {', '.join(DEFAULT_PARTS)}; opt-in: "
+                    f"{', '.join(OPT_IN)} (large and sobol: minutes each; against: with "
+                    "--against).")
     parser.add_argument("--only", action="append", choices=PARTS, metavar="PART",
                         help=f"run only this part (repeatable): {', '.join(PARTS)}")
     parser.add_argument("--quick", action="store_true",
@@ -204,13 +205,22 @@ def _add_bench(subparsers: argparse._SubParsersAction) -> None:
                         help="runs per median (default: per part)")
     parser.add_argument("--out", type=_folder, default=Path("results") / "bench",
                         help="output folder (default: results/bench)")
+    parser.add_argument("--against", type=Path, metavar="PATH",
+                        help="another checkout (an earlier commit, say): part 'against' runs the "
+                             "reference scenes by both, one process each at once, one per core")
     parser.set_defaults(handler=_bench)
 
 
 def _bench(args: argparse.Namespace) -> int:
     from doe.bench import run_bench
 
-    path = run_bench(args.only, args.out, quick=args.quick, repeats=args.repeats)
+    if args.against is not None and not (args.against / "solver" / "__init__.py").is_file():
+        raise InputError(f"--against {args.against}: not a peen-doe checkout (no "
+                         "solver/__init__.py in it)")
+    if args.only and "against" in args.only and args.against is None:
+        raise InputError("bench --only against: give the other checkout with --against PATH")
+    path = run_bench(args.only, args.out, quick=args.quick, repeats=args.repeats,
+                     against=args.against)
     print(f"written: {path} (and one .md/.csv per part beside it)")
     return 0
 

@@ -96,11 +96,47 @@ def test_sobol_part():
 
 
 def test_run_bench_writes_summary_and_cli_parses(tmp_path, monkeypatch):
-    monkeypatch.setattr(bench, "_run_part", lambda part, quick, repeats, out: bench.Section(
-        part, f"title {part}", "body", [{"x": 1}]))
+    monkeypatch.setattr(bench, "_run_part", lambda part, quick, repeats, out, against:
+                        bench.Section(part, f"title {part}", "body", [{"x": 1}]))
     path = bench.run_bench(["scene", "large"], tmp_path, note=lambda text: None)
     text = path.read_text()
     assert "title scene" in text and "title large" in text
     assert (tmp_path / "scene.csv").exists()
     args = build_parser().parse_args(["bench", "--quick", "--only", "scaling", "--only", "study"])
     assert args.only == ["scaling", "study"] and args.quick
+
+
+FAKE_SOLVER = """
+import time
+from types import SimpleNamespace
+
+def simulate(scene):  # a stand-in checkout: fixed kernel times, 1 and 2 ms by dimension
+    kernel = 1e-3 * (scene["dimension"] - 1)
+    time.sleep(kernel)
+    return SimpleNamespace(timings={"kernel": kernel}, metrics={"shots": scene["shots"]})
+"""
+
+
+def test_the_against_part_runs_each_side_from_its_own_checkout(tmp_path):
+    other = tmp_path / "other"
+    (other / "solver").mkdir(parents=True)
+    (other / "solver" / "__init__.py").write_text(FAKE_SOLVER)
+    section = bench.against_part(other, rounds=2, runs=2)
+    two, three = section.rows
+    # the other side's figures are the stand-in's own, this side's the real solver's
+    assert (two["other_kernel_min_s"], three["other_kernel_min_s"]) == (1e-3, 2e-3)
+    assert two["this_kernel_min_s"] not in (1e-3, 2e-3) and two["shots"] == 250
+    assert two["speedup_kernel_min_s"] == pytest.approx(1e-3 / two["this_kernel_min_s"],
+                                                        rel=0.5)
+    assert str(other) in section.body
+
+
+def test_the_against_part_needs_another_checkout(tmp_path, capsys):
+    from doe.cli import main
+
+    assert main(["bench", "--only", "against", "--out", str(tmp_path)]) == 2
+    assert "--against PATH" in capsys.readouterr().err
+    assert main(["bench", "--against", str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert "not a peen-doe checkout" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="needs --against"):
+        bench.run_bench(["against"], tmp_path, note=lambda text: None)
