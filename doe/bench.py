@@ -1183,7 +1183,8 @@ def _checkout_name(root: Path) -> str:
 def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
     """The reference scenes (2D, 3D) by this checkout and by another, each round one process of
     each at once, pinned one per core and swapping cores the next round, so that both see the
-    machine's drift alike (where pinning is not possible: one after the other, alternating).
+    machine's drift alike (where pinning is not possible: one after the other, swapping the
+    order each round).
     Per scene: the medians over rounds of each side's median, and of the per-round ratios."""
     other = Path(other).resolve()
     here = Path(__file__).resolve().parent.parent
@@ -1191,18 +1192,20 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
     pinned = hasattr(os, "sched_setaffinity") and (os.cpu_count() or 1) >= 2
     got: dict[str, list[list[dict]]] = {"this": [], "other": []}
     for r in range(rounds):
-        sides = {"this": here, "other": other}
-        procs = {}
-        for k, (side, root) in enumerate(sides.items()):
+        sides = [("this", here), ("other", other)][::1 if r % 2 == 0 else -1]
+        running, done = [], {}
+        for k, (side, root) in enumerate(sides):
             cmd = [sys.executable, "-c", AGAINST_CHILD, str(root), str(runs), json.dumps(scenes)]
-            procs[side] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                           text=True)
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True)
             if pinned:
-                os.sched_setaffinity(procs[side].pid, {(k + r) % 2})
+                os.sched_setaffinity(proc.pid, {k})
+                running.append((side, proc))
             else:
-                procs[side].wait()
-        for side, proc in procs.items():
-            out, err = proc.communicate()
+                done[side] = (proc, *proc.communicate())
+        for side, proc in running:
+            done[side] = (proc, *proc.communicate())
+        for side, (proc, out, err) in done.items():  # (both have ended: none is left behind)
             if proc.returncode != 0:
                 raise RuntimeError(f"bench against: the {side} checkout's run failed:\n"
                                    f"{err[-3000:]}")
@@ -1223,7 +1226,7 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
                       f"{row['speedup_whole_s']:.3f}", f"{row['speedup_kernel_s']:.3f}",
                       f"{row['speedup_kernel_min_s']:.3f}", f"{row['shots']:.0f}"])
     how = ("one process of each at once, pinned one per core, swapping cores each round" if pinned
-           else "one process after the other, alternating")
+           else "one process after the other, swapping the order each round")
     body = "\n".join([
         f"This code: {_checkout_name(here)}. Against: {_checkout_name(other)}. {rounds} rounds, "
         f"{how}; each process runs each scene {runs} times after a warm-up run. 'time per "

@@ -131,6 +131,14 @@ def test_the_against_part_runs_each_side_from_its_own_checkout(tmp_path):
     assert str(other) in section.body
 
 
+def test_a_failing_side_of_the_against_part_is_named(tmp_path):
+    other = tmp_path / "other"
+    (other / "solver").mkdir(parents=True)
+    (other / "solver" / "__init__.py").write_text("raise ImportError('an old checkout')")
+    with pytest.raises(RuntimeError, match="the other checkout's run failed:(.|\n)*an old"):
+        bench.against_part(other, rounds=1, runs=1)
+
+
 def test_the_against_part_needs_another_checkout(tmp_path, capsys):
     from doe.cli import main
 
