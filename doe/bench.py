@@ -1189,7 +1189,8 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
     other = Path(other).resolve()
     here = Path(__file__).resolve().parent.parent
     scenes = [REFERENCE, REFERENCE_3D]
-    pinned = hasattr(os, "sched_setaffinity") and (os.cpu_count() or 1) >= 2
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    pinned = len(cores) >= 2  # (the cores this process may use: a container may allow others)
     got: dict[str, list[list[dict]]] = {"this": [], "other": []}
     for r in range(rounds):
         sides = [("this", here), ("other", other)][::1 if r % 2 == 0 else -1]
@@ -1199,7 +1200,7 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                     text=True)
             if pinned:
-                os.sched_setaffinity(proc.pid, {k})
+                os.sched_setaffinity(proc.pid, {cores[k]})
                 running.append((side, proc))
             else:
                 done[side] = (proc, *proc.communicate())
