@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from solver import simulate
+from solver.inputs import InputError
 from solver.scene import load_scene
 from solver.step import DEFAULT_TOLERANCE
 
@@ -1168,16 +1169,13 @@ for scene in scenes:
 
 
 def _checkout_name(root: Path) -> str:
-    """A checkout's commit (and whether it has changes), else its path."""
-    git = ["git", "-C", str(root)]
-    try:
-        commit = subprocess.run(git + ["log", "-1", "--format=%h"], capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(git + ["status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
+    """A checkout's commit (and whether it has changes) and its path."""
+    from doe.dataset import git_state
+
+    commit, dirty = git_state(root)
+    if commit is None:
         return str(root)
-    return f"{commit}{' with uncommitted changes' if dirty else ''} ({root})"
+    return f"{commit[:7]}{' with uncommitted changes' if dirty else ''} ({root})"
 
 
 def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
@@ -1187,13 +1185,14 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
     order each round).
     Per scene: the medians over rounds of each side's median, and of the per-round ratios."""
     other = Path(other).resolve()
-    here = Path(__file__).resolve().parent.parent
+    from doe.dataset import HERE
+
     scenes = [REFERENCE, REFERENCE_3D]
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     pinned = len(cores) >= 2  # (the cores this process may use: a container may allow others)
     got: dict[str, list[list[dict]]] = {"this": [], "other": []}
     for r in range(rounds):
-        sides = [("this", here), ("other", other)][::1 if r % 2 == 0 else -1]
+        sides = [("this", HERE), ("other", other)][::1 if r % 2 == 0 else -1]
         running, done = [], {}
         for k, (side, root) in enumerate(sides):
             cmd = [sys.executable, "-c", AGAINST_CHILD, str(root), str(runs), json.dumps(scenes)]
@@ -1229,7 +1228,7 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
     how = ("one process of each at once, pinned one per core, swapping cores each round" if pinned
            else "one process after the other, swapping the order each round")
     body = "\n".join([
-        f"This code: {_checkout_name(here)}. Against: {_checkout_name(other)}. {rounds} rounds, "
+        f"This code: {_checkout_name(HERE)}. Against: {_checkout_name(other)}. {rounds} rounds, "
         f"{how}; each process runs each scene {runs} times after a warm-up run. 'time per "
         "scene' is the median over rounds of each process's median; a speedup is the median over "
         "rounds of the round's ratio (the other's time over this one's: above 1, this code is "
@@ -1287,7 +1286,7 @@ def run_bench(parts: Sequence[str] | None = None, out_dir: str | Path = "results
     if against is not None and "against" not in parts:
         parts.append("against")
     if "against" in parts and against is None:
-        raise ValueError("bench part 'against' needs --against PATH (another checkout)")
+        raise InputError("bench part 'against' needs --against PATH (another checkout)")
     out_dir.mkdir(parents=True, exist_ok=True)
     command = "peen-doe bench" + (" --quick" if quick else "") + (
         f" --repeats {repeats}" if repeats else "") + (

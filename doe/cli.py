@@ -217,8 +217,6 @@ def _bench(args: argparse.Namespace) -> int:
     if args.against is not None and not (args.against / "solver" / "__init__.py").is_file():
         raise InputError(f"--against {args.against}: not a peen-doe checkout (no "
                          "solver/__init__.py in it)")
-    if args.only and "against" in args.only and args.against is None:
-        raise InputError("bench --only against: give the other checkout with --against PATH")
     path = run_bench(args.only, args.out, quick=args.quick, repeats=args.repeats,
                      against=args.against)
     print(f"written: {path} (and one .md/.csv per part beside it)")

@@ -153,8 +153,10 @@ def _version(package: str) -> str | None:
         return None
 
 
-def _git(*args: str) -> str | None:
-    root = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent.parent  # this checkout
+
+
+def _git(*args: str, root: Path = HERE) -> str | None:
     try:
         done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
                               timeout=10, check=True)
@@ -163,11 +165,11 @@ def _git(*args: str) -> str | None:
     return done.stdout.strip()
 
 
-def git_state() -> tuple[str | None, bool | None]:
-    """(commit, dirty) of this checkout: the full hash of HEAD and whether tracked files differ
-    from it; (None, None) outside a git checkout."""
-    commit = _git("rev-parse", "HEAD")
-    dirty = _git("status", "--porcelain", "--untracked-files=no") if commit else None
+def git_state(root: Path = HERE) -> tuple[str | None, bool | None]:
+    """(commit, dirty) of a checkout (default: this one): the full hash of HEAD and whether
+    tracked files differ from it; (None, None) outside a git checkout."""
+    commit = _git("rev-parse", "HEAD", root=root)
+    dirty = _git("status", "--porcelain", "--untracked-files=no", root=root) if commit else None
     return commit, None if dirty is None else bool(dirty)
 
 
