@@ -66,8 +66,8 @@ def drag_rate_near(slip_squared: float, near_slip_squared: float, near_rate: flo
         d = slip_squared / near_slip_squared - 1.0  # (near_slip_squared > 0: Re > 0)
         if abs(d) < NEAR_RATIO:
             c1, c2, c3, c4, c5 = NEAR_SERIES
-            stokes = 24.0 * (inertia_factor * 0.75 * density_ratio * air_viscosity
-                             / air_density) / (diameter * diameter)
+            stokes = drag_rate(0.0, diameter, air_density, air_viscosity, inertia_factor,
+                               density_ratio)  # (the law at no slip: 24/Re)
             return stokes + (near_rate - stokes) * (
                 1.0 + d * (c1 + d * (c2 + d * (c3 + d * (c4 + d * c5)))))
     return drag_rate(math.sqrt(slip_squared), diameter, air_density, air_viscosity,
