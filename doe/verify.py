@@ -542,6 +542,33 @@ def table_convergence(sizes=TABLE_SIZES, samples: int = 3000, shots: int = 12,
     return pd.DataFrame(rows)
 
 
+def table_kernel_times(sizes=TABLE_SIZES, rounds: int = 5, runs: int = 20) -> pd.DataFrame:
+    """The reference scenes' kernel time per jet table size, in 2D and 3D: medians over rounds
+    of each round's median of ``runs`` runs, the sizes interleaved in every round (one process,
+    after a warm-up run of each). What the table's size costs a run: the lookups are the
+    kernel's one scattered memory access, so a table that outgrows the cache slows every run."""
+    scenes = {d: {"dimension": d, "shots": 250, "seed": 1} for d in (2, 3)}
+    for size in sizes:
+        with flow_table_resolution(*size):
+            for scene in scenes.values():
+                simulate(scene)
+    kernel, whole = {}, {}
+    for _ in range(rounds):
+        for size in sizes:
+            with flow_table_resolution(*size):
+                for d, scene in scenes.items():
+                    timings = [simulate(scene).timings for _ in range(runs)]
+                    kernel.setdefault((d, size), []).append(
+                        float(np.median([t["kernel"] for t in timings])))
+                    whole.setdefault((d, size), []).append(
+                        float(np.median([t["total"] for t in timings])))
+    return pd.DataFrame([{"dimension": d, "nr": size[0], "nz": size[1],
+                          "kernel_ms": 1e3 * float(np.median(kernel[d, size])),
+                          "whole_ms": 1e3 * float(np.median(whole[d, size])),
+                          "default": size == (JET_TABLE_NR, JET_TABLE_NZ)}
+                         for d, size in kernel])
+
+
 TERMS = (25, 50, 100, 150, 200, 300, 500, 1000)
 
 
@@ -700,8 +727,10 @@ def _markdown(table: pd.DataFrame, fmt: str = ".3g") -> str:
     return "\n".join(lines)
 
 
-def _plot(path: Path, title: str, xlabel: str, ylabel: str, series, marks=()) -> None:
-    """series: (label, x, y); marks: (label, x, y) circled points (the defaults)."""
+def _plot(path: Path, title: str, xlabel: str, ylabel: str, series, marks=(),
+          log_x: bool = True) -> None:
+    """series: (label, x, y); marks: (label, x, y) circled points (the defaults); log_x: False
+    for an axis that spans less than a decade (a run time that a setting moves by tens of %)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -709,7 +738,7 @@ def _plot(path: Path, title: str, xlabel: str, ylabel: str, series, marks=()) ->
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for label, x, y in series:
-        ax.loglog(x, y, "o-", label=label, ms=4)
+        (ax.loglog if log_x else ax.semilogy)(x, y, "o-", label=label, ms=4)
     for label, x, y in marks:
         ax.scatter(x, y, s=150, facecolors="none", edgecolors="k", zorder=5, label=label)
     ax.set_xlabel(xlabel)
@@ -861,6 +890,18 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
     _plot(out_dir / "flow_table_convergence.png",
           "Flow table resolution against a 6000-term series", "table build time [s]",
           "max |u - u_series| [W_c]", series, marks)
+    times = table_kernel_times(sizes, rounds=2 if quick else 5, runs=5 if quick else 20)
+    times = times.merge(tables[tables.scene == "reference"][
+        ["nr", "nz", "max_error_wc", "impact_velocity_change_m_s"]], on=["nr", "nz"])
+    times.to_csv(out_dir / "flow_table_kernel_time.csv", index=False)
+    series = [(f"reference {d}D", p.kernel_ms, p.max_error_wc)
+              for d, p in times.groupby("dimension")]
+    marks = [(f"default {JET_TABLE_NR} x {JET_TABLE_NZ} ({d}D)", p[p.default].kernel_ms,
+              p[p.default].max_error_wc) for d, p in times.groupby("dimension")]
+    _plot(out_dir / "flow_table_kernel_time.png",
+          "Flow table resolution: its error against the kernel's time",
+          "reference scene's kernel time [ms]", "max |u - u_series| [W_c]", series, marks,
+          log_x=False)
     terms = terms_convergence((50, 100, 300, 1000) if quick else TERMS, shots=shots,
                               reference_terms=3000 if quick else 6000,
                               samples=600 if quick else 2000)
@@ -878,6 +919,12 @@ def write_convergence(out_dir: Path, repeats: int = 5, workers: int = 2,
            f"`impact_velocity_change_m_s`: rms change of {shots} single shots' impact velocity "
            "against the finest table, same step (25 us).", "",
            _markdown(tables, ".3g"), "",
+           "What each size costs a run: the reference scenes' kernel time (250 shots; medians of "
+           "interleaved rounds in one process, `flow_table_kernel_time.csv`). The jet table "
+           f"({JET_TABLE_NR} x {JET_TABLE_NZ}) is the size past which a finer table costs "
+           "kernel time (it outgrows the cache) while its effect on the impact velocities "
+           "stays a thousandth of the default step's error budget or less.", "",
+           _markdown(times, ".3g"), "",
            "## The flow: series terms", "",
            _markdown(terms, ".3g"), ""]
 

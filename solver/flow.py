@@ -461,14 +461,19 @@ DEFAULT_WALL_SCALE = 0.05
 # within its extent, instead of a table per (k, r_max, z_min, z_max) that a Sobol sample
 # rebuilds at almost every point (4-17 ms each). Extent: Table 2 reaches r / (R sqrt k) = 16.6
 # at a 100 mm plate (D 6.4, H 60) and z / (R sqrt k) = 18.4 at the nozzle (D 6.4, H 180).
-# Resolution, measured by `table_error` (6000 samples): max 4.3e-5 W_c, rms 5.3e-6, finer than
-# the reference scene's own 512 x 256 table (max 9.9e-5) and every Table 2 corner's; 1024 x 256:
-# max 1.5e-4. Build 0.2 s once per process (950 terms), 10 MB.
+# Resolution, from `peen-doe verify convergence` (the table's error and what it costs the kernel,
+# `flow_table_convergence.csv` and `flow_table_kernel_time.csv`): 1024 x 160, the size past which
+# a finer table costs kernel time, the reference scenes' 2D kernel 1.18x and 3D 1.05x slower at
+# 2048 x 320 (its 5 MB of float32 nodes outgrow the cache; 512 x 80 ran 3 % faster than 1024 x
+# 160), while the field's error, max 1.7e-4 W_c (rms 2.1e-5; 2048 x 320: 4.7e-5), moves the
+# single shots' impact velocities by 2.4e-6 m/s rms (the worst corner 3.3e-6) against the
+# finest table: a thousandth of the default step's error budget (3e-4 of 7.8-48 m/s) or less.
+# Build 0.03 s once per process, 1.3 MB of float32 nodes (FlowTable.arrays).
 JET_TABLE_R_MAX = 24.0  # in R sqrt(k)
 JET_TABLE_Z_MAX = 20.0
-JET_TABLE_NR = 2048
-JET_TABLE_NZ = 320
-JET_TABLE_WALL_SCALE = 0.02  # node spacing ~ (z + 0.02): as fine at the plate as a scene's own
+JET_TABLE_NR = 1024
+JET_TABLE_NZ = 160
+JET_TABLE_WALL_SCALE = 0.02  # node spacing ~ (z + 0.02): fine at the plate, where the layer is thin
 
 
 def default_grading(z_min: float, z_max: float, wall_scale: float = DEFAULT_WALL_SCALE) -> float:
@@ -531,15 +536,25 @@ class FlowTable:
         """(nodes, z_min, z_max, grading, nr, nz, r_scale, z_scale, grade_scale,
         inverse_grading): the argument of `interpolate`, with the constants its lookup would
         otherwise divide by or exponentiate per call (no division on its chain but the log).
-        Made once per table (every run of a scene asks for it)."""
+        Made once per table (every run of a scene asks for it).
+
+        Its nodes are float32, rounded from ``nodes``: the rounding, 3e-8 of W_c at most, is a
+        thousandth of the interpolation error of any table the solver builds (4e-5 W_c and up,
+        `table_error`), and half the bytes halve the memory the lookups range over. They are
+        the kernel's one scattered memory access (a shot's lookups lie a step's travel apart,
+        the jet table is megabytes), and on a shared machine the ones that miss the cache were
+        a large part of a kernel's time: float32 nodes ran the reference scenes' kernels
+        faster by the ratios `peen-doe bench --against` measures (README)."""
         if "_arrays" not in self.__dict__:
             object.__setattr__(self, "_arrays", self._make_arrays())
         return self.__dict__["_arrays"]
 
     def _make_arrays(self) -> tuple:
         g = float(self.grading)
+        nodes = self.nodes.astype(np.float32)
+        nodes.flags.writeable = False
         return (
-            self.nodes,
+            nodes,
             float(self.z_min),
             float(self.z_max),
             g,
@@ -632,7 +647,7 @@ def build_flow_table(
 def interpolate(table: tuple, r: float, z: float) -> tuple[float, float]:
     """(u_r, u_z) in W_c units at (r, z) in nozzle radii: bilinear in (r, s) on the table.
 
-    table = FlowTable.arrays(): the (nz, nr, 2) float64 array of (u_r, u_z), three floats,
+    table = FlowTable.arrays(): the (nz, nr, 2) float32 array of (u_r, u_z), three floats,
     two ints and four constants of the lookup. r is clamped to [0, r_max]
     (shots leave at the plate edge, so r > r_max is only met in their last step) and z to
     [z_min, z_max]. NaN reads a table edge instead of memory outside it. About 24 ns a call

@@ -270,7 +270,11 @@ def test_table_layout():
     np.testing.assert_allclose(flow.s_of_z(flow.z_of_s(s, 0.1, 25, 6.0), 0.1, 25, 6.0), s,
                                rtol=0, atol=1e-14)
     tup = t.arrays()
-    assert tup[0] is t.nodes
+    assert tup is t.arrays()  # made once per table
+    # the kernel's nodes: float32, rounded from nodes (by at most half a float32 ulp, 3e-8 W_c)
+    assert tup[0].dtype == np.float32 and not tup[0].flags.writeable
+    assert np.array_equal(tup[0], t.nodes.astype(np.float32)) and tup[0].flags.c_contiguous
+    assert np.abs(tup[0] - t.nodes).max() <= 2.0 ** -25 * max(1.0, np.abs(t.nodes).max())
     assert tup[1:6] == (t.z_min, t.z_max, t.grading, t.nr, t.nz)
     assert [type(v) for v in tup[1:]] == [float] * 3 + [int] * 2 + [float] * 4
     assert tup[6] == (t.nr - 1) / t.r_max  # r in table columns: r_max is the last column
@@ -288,16 +292,18 @@ def test_interpolate_from_numba_exact_at_nodes_and_bilinear():
     t = reference_table(nr=64, nz=48)
     rr, zz = np.meshgrid(t.r, t.z)
     out = _probe(t.arrays(), rr.ravel(), zz.ravel())
-    # at nodes: the table values, up to the round-off of inverting the z map (1e-12)
-    np.testing.assert_allclose(out[:, 0], t.u_r.ravel(), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(out[:, 1], t.u_z.ravel(), rtol=0, atol=1e-12)
+    # at nodes: the kernel's (float32) node values, up to the round-off of inverting the z map
+    # (1e-12)
+    nodes = t.arrays()[0].astype(np.float64)
+    np.testing.assert_allclose(out[:, 0], nodes[..., 0].ravel(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[:, 1], nodes[..., 1].ravel(), rtol=0, atol=1e-12)
     # bilinear in (r, s): the centre of a cell is the mean of its corners
     i, j = 17, 5
     rc = 0.5 * (t.r[i] + t.r[i + 1])
     zc = float(flow.z_of_s((j + 0.5) / (t.nz - 1), t.z_min, t.z_max, t.grading))
     u = _probe(t.arrays(), np.array([rc]), np.array([zc]))[0]
-    assert u[0] == pytest.approx(t.u_r[j:j + 2, i:i + 2].mean(), abs=1e-12)
-    assert u[1] == pytest.approx(t.u_z[j:j + 2, i:i + 2].mean(), abs=1e-12)
+    assert u[0] == pytest.approx(nodes[j:j + 2, i:i + 2, 0].mean(), abs=1e-12)
+    assert u[1] == pytest.approx(nodes[j:j + 2, i:i + 2, 1].mean(), abs=1e-12)
 
 
 def test_interpolate_clamps():
@@ -489,14 +495,16 @@ def test_field_is_one_function_of_r_and_z_over_sqrt_k():
         assert np.max(np.abs(ur - ur1)) < 1e-11 and np.max(np.abs(uz - uz1)) < 1e-11
 
 
-def test_jet_table_is_as_fine_as_a_scenes_own_table():
+def test_jet_table_error_at_its_size():
+    # the jet table's size is chosen from verify convergence's curve of its error against the
+    # kernel's time (flow.py): 1024 x 160, max 1.7e-4 W_c; a scene's own 512 x 256 table over
+    # the reference scene's extent is finer (9.9e-5), as it spans 4x less of the jet
     args, kwargs = flow.jet_table_arguments()
     jet = flow.flow_table_for(*args, **kwargs)
     assert jet is flow.flow_table_for(*args, **kwargs)  # built once per process
+    assert (jet.nr, jet.nz) == (flow.JET_TABLE_NR, flow.JET_TABLE_NZ)
     error = flow.table_error(jet, samples=3000)
-    own = flow.table_error(flow.build_flow_table(K_REF, 100 / 4.75, 0.59 / 4.75, 120 / 4.75),
-                           samples=3000)
-    assert error["max"] < own["max"] and error["max"] < 1e-4  # measured 4.3e-5, own 9.9e-5
+    assert 1e-4 < error["max"] < 2e-4 and error["rms"] < 3e-5  # measured 1.7e-4, rms 2.1e-5
 
 
 def test_scenes_share_the_jet_table_within_its_extent():

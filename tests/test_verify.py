@@ -14,7 +14,7 @@ import pytest
 
 from doe import verify
 from doe.cli import main
-from solver import simulate
+from solver import flow, simulate
 from solver.flow import build_flow_table, jet_velocity, table_error
 
 # the solver's kernels, compiled once for the session (tests/conftest.py)
@@ -67,6 +67,22 @@ def test_flow_table_error_falls_at_second_order_with_resolution():
     order = verify.observed_order([1, 0.5, 0.25], errors)
     assert 1.6 < order < 2.4, errors  # bilinear interpolation: 2
     assert errors[-1] < 3e-4  # the default's documented bound (W_c)
+
+
+def test_table_kernel_times_run_each_size_in_the_scenes_it_names():
+    # the flow table's cost curve: every size in 2D and 3D, the jet table's own size marked,
+    # and each size really in use while it is timed (a coarser table reads other air)
+    sizes = ((128, 24), (flow.JET_TABLE_NR, flow.JET_TABLE_NZ))
+    times = verify.table_kernel_times(sizes, rounds=1, runs=1)
+    assert sorted(times[["dimension", "nr"]].itertuples(index=False, name=None)) == [
+        (2, 128), (2, 1024), (3, 128), (3, 1024)]
+    assert list(times[times.default].nr) == [flow.JET_TABLE_NR] * 2
+    assert (times.kernel_ms > 0).all() and (times.whole_ms >= times.kernel_ms).all()
+    speeds = {}
+    for size in sizes:
+        with verify.flow_table_resolution(*size):
+            speeds[size] = simulate({"shots": 20}).metrics["impact_velocity_m_s"]
+    assert speeds[sizes[0]] != speeds[sizes[1]]
 
 
 def test_default_series_terms_are_converged_and_the_plain_sum_is_not():
