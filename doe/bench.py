@@ -27,6 +27,8 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
 * ``against`` (with ``--against PATH``): the reference scenes run by this code and by another
   checkout (an earlier commit, say) in pairs of processes at once, one per core: the ratio of
   two versions on a machine whose speed drifts within minutes.
+* ``profile`` (opt-in, a minute, needs Linux perf): where the reference scenes' time goes,
+  sampled, per kernel function and per library outside the kernel (``doe.profile``).
 """
 
 from __future__ import annotations
@@ -56,9 +58,9 @@ from solver.step import DEFAULT_TOLERANCE
 REFERENCE = {"dimension": 2, "shots": 250, "seed": 1}
 REFERENCE_3D = {**REFERENCE, "dimension": 3}
 PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline", "large",
-         "sobol", "against")
+         "sobol", "against", "profile")
 DEFAULT_PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline")
-OPT_IN = ("large", "sobol", "against")
+OPT_IN = ("large", "sobol", "against", "profile")
 SCALING_TARGETS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
 SCALING_TIME_S = 0.004  # simulated time of a scaling run: 20 steps, the cloud falls ~110 mm
 SCALING_STEP_US = 200.0  # fixed, so that every cloud takes the same steps whatever its spread
@@ -1240,6 +1242,41 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
     return Section("against", "This code against another checkout", body, rows)
 
 
+def profile_part(seconds: float = 10.0, top: int = 14) -> Section:
+    """The reference scenes (2D, 3D) sampled by perf (doe.profile): the stages that take the
+    most of a run, each with its share, its time per run and per shot-step."""
+    from doe import profile
+
+    if not profile.perf_usable():
+        raise InputError("bench part 'profile' needs Linux perf, allowed to sample this user's "
+                         "processes (kernel.perf_event_paranoid at most 2)")
+    rows, body = [], []
+    for label, scene in (("reference 2D (Table 1)", REFERENCE),
+                         ("reference 3D (Table 1)", REFERENCE_3D)):
+        got = profile.profile(scene, seconds)
+        kernel = sum(s["share"] for s in got["stages"] if s["stage"].startswith("solver."))
+        table = [[s["stage"], f"{100 * s['share']:.1f}%", f"{s['ms_per_run']:.3f}",
+                  f"{s['ns_per_shot_step']:.0f}"] for s in got["stages"][:top]]
+        rest = got["stages"][top:]
+        if rest:
+            table.append([f"the other {len(rest)}", f"{100 * sum(s['share'] for s in rest):.1f}%",
+                          f"{sum(s['ms_per_run'] for s in rest):.3f}",
+                          f"{sum(s['ns_per_shot_step'] for s in rest):.0f}"])
+        body += [f"**{label}**: {got['runs']} runs in {seconds:g} s, a run {_ms(got['whole_s'])} "
+                 f"(median), {got['shot_steps']:.0f} shot-steps; the kernel's functions "
+                 f"(solver.*) {100 * kernel:.0f}% of the samples, {got['symbols']} named.", "",
+                 _table(["function or library", "samples", "ms per run", "ns per shot-step"],
+                        table), ""]
+        rows += [{"scene": label, **s} for s in got["stages"]]
+    intro = (f"perf samples each scene's process at {profile.SAMPLE_HZ} Hz while it runs the "
+             "scene again and again, after compiling every function afresh so that perf can "
+             "name it; a function's samples include what is inlined into it, and libm's are the "
+             "drag law's exp and log as well as Python's. The share of a run's time is the share "
+             "of its samples; ms and ns are that share of the median run.")
+    return Section("profile", "Where a run's time goes, sampled", "\n".join([intro, "", *body]),
+                   rows)
+
+
 def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path,
               against: Path | None = None) -> Section:
     rep = repeats
@@ -1270,6 +1307,8 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path,
         return sobol_part(N=32 if quick else 256)
     if part == "against":  # (run_bench checks that against is given)
         return against_part(against, rounds=2 if quick else 6, runs=rep or (5 if quick else 40))
+    if part == "profile":
+        return profile_part(seconds=2.0 if quick else 10.0)
     raise ValueError(f"unknown bench part {part!r}; parts: {', '.join(PARTS)}")
 
 

@@ -148,3 +148,51 @@ def test_the_against_part_needs_another_checkout(tmp_path, capsys):
     assert "not a peen-doe checkout" in capsys.readouterr().err
     with pytest.raises(ValueError, match="needs --against"):
         bench.run_bench(["against"], tmp_path, note=lambda text: None)
+
+
+def test_the_profile_names_the_kernels_functions_and_sums_samples_by_stage():
+    from doe import profile
+
+    # numba's mangled names (Itanium, its ABI tags after B) back to dotted ones
+    assert profile.function_name(
+        "_ZN6solver6kernel8scheduleB4v115B46c8tJTIeFIjxB2IKSgI4CrvSCKg1MMbCQQPKkLTj8NAE_3dE5Ar"
+        ) == "solver.kernel.schedule"
+    assert profile.function_name("_ZN6solver6kernel15_drift_for_logs12_3clocals_3e4callB3v37"
+                                 ) == "solver.kernel._drift_for_logs.<locals>.call"
+    assert profile.function_name("PyEval_EvalFrameDefault") == "PyEval_EvalFrameDefault"
+    # perf report's lines (overhead;dso;symbol), summed per stage: a kernel function by its
+    # name, a library by what runs there, the rest by its library
+    report = "\n".join([
+        "    40.00%;[JIT] tid 7;[.] _ZN6solver6kernel4kickB4v215B46c8tJ",
+        "    10.00%;[JIT] tid 7;[.] _ZN6solver6kernel4kickB4v216B46c8tJ",  # (a second copy)
+        "    30.00%;libpython3.11.so.1.0;[.] _PyEval_EvalFrameDefault",
+        "    15.00%;libm.so.6;[.] __ieee754_log_fma",
+        "     5.00%;libfoo.so;[.] bar",
+        "# a comment line", ""])
+    got = profile.shares(report)
+    assert list(got) == ["solver.kernel.kick", profile.OUTSIDE[0][1], "libm (exp, log, sin, cos)",
+                         "other (libfoo.so)"]
+    assert got["solver.kernel.kick"] == pytest.approx(0.5)
+    assert sum(got.values()) == pytest.approx(1.0)
+
+
+def test_jit_symbols_name_the_functions_compiled_in_this_process():
+    from doe import profile
+    from solver.jit import njit
+
+    @njit(cache=False)
+    def _probe(x):  # (not cached: compiled here, so numba knows its code's address)
+        return x + 1.0
+
+    _probe(1.0)
+    import solver.jit as jit
+
+    jit._probe_for_test = _probe  # (jit_symbols reads the solver's modules' dispatchers)
+    try:
+        symbols = profile.jit_symbols()
+    finally:
+        del jit._probe_for_test
+    names = [profile.function_name(name) for _, _, name in symbols]
+    assert any(name.endswith("_probe") for name in names)
+    addresses = [a for a, _, _ in symbols]
+    assert addresses == sorted(addresses) and all(size > 0 for _, size, _ in symbols)
