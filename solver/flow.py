@@ -543,8 +543,8 @@ class FlowTable:
         `table_error`), and half the bytes halve the memory the lookups range over. They are
         the kernel's one scattered memory access (a shot's lookups lie a step's travel apart,
         the jet table is megabytes), and on a shared machine the ones that miss the cache were
-        a large part of a kernel's time: float32 nodes ran the reference scenes' kernels
-        faster by the ratios `peen-doe bench --against` measures (README)."""
+        a large part of a kernel's time (`peen-doe bench --only profile`; what the table's size
+        costs a run: `peen-doe verify convergence`, flow_table_kernel_time.csv)."""
         if "_arrays" not in self.__dict__:
             object.__setattr__(self, "_arrays", self._make_arrays())
         return self.__dict__["_arrays"]
