@@ -27,7 +27,7 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
 * ``against`` (with ``--against PATH``): the reference scenes run by this code and by another
   checkout (an earlier commit, say) in pairs of processes at once, one per core: the ratio of
   two versions on a machine whose speed drifts within minutes.
-* ``profile`` (opt-in, a minute, needs Linux perf): where the reference scenes' time goes,
+* ``profile`` (opt-in, minutes, needs Linux perf): where the reference scenes' time goes,
   sampled, per kernel function and per library outside the kernel (``doe.profile``).
 """
 

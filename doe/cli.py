@@ -196,7 +196,7 @@ def _add_bench(subparsers: argparse._SubParsersAction) -> None:
                     "<out>/summary.md (the latest of every part) and prints each part. "
                     f"Default parts: {', '.join(DEFAULT_PARTS)}; opt-in: "
                     f"{', '.join(OPT_IN)} (large and sobol: minutes each; against: with "
-                    "--against; profile: a minute, with Linux perf).")
+                    "--against; profile: minutes, with Linux perf).")
     parser.add_argument("--only", action="append", choices=PARTS, metavar="PART",
                         help=f"run only this part (repeatable): {', '.join(PARTS)}")
     parser.add_argument("--quick", action="store_true",

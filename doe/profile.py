@@ -7,8 +7,9 @@ samples are summed per function. numba's compiled functions have no symbols perf
 profiled process writes them, as perf's map of JIT code (/tmp/perf-<pid>.map): the address and
 size of every function of the solver's compiled libraries. Those are known only for functions
 compiled in the process, not loaded from numba's cache, so the process compiles afresh, into a
-cache directory of its own (a minute on a slow machine). Inlined functions are part of their
-callers. Needs `perf` that may profile this user's processes (kernel.perf_event_paranoid <= 2).
+cache directory of its own (a minute or more per scene on a slow machine). Inlined functions are
+part of their callers. Needs `perf` that may profile this user's processes
+(kernel.perf_event_paranoid <= 2).
 """
 
 from __future__ import annotations

@@ -1020,9 +1020,9 @@ def leave_due(kin, tag, pending, first, last, until, t_step, trajectory_log,
               trajectory_shots):
     """Of the shots pending[first:last] (by due time), those due by drift time until have left
     the nozzle: their spots stayed clear. Returns the first not due yet. (Inlined: drift calls
-    it at most events, 408 in the 2D reference scene, and a call of an array-taking function
-    that may allocate, as its log may, costs reference counts; inlined into drift, its log's
-    branch goes with the log.)"""
+    it at most once an event, 408 times in the 2D reference scene, and a call of an array-taking
+    function that may allocate, as its log may, costs reference counts; inlined into drift, its
+    log's branch goes with the log.)"""
     while first < last and kin[pending[first], SYNC] <= until:
         tag[pending[first], HELD] = 0
         if trajectory_log is not None:
