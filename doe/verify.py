@@ -1437,10 +1437,14 @@ def scene_runs(entry: Mapping) -> tuple:
     """A matrix scene's run (every shot's trajectory and the event tables recorded) and its
     half-step twin."""
     from solver.scene import load_scene
+    from solver.simulation import compile_kernel
 
     scene = entry["scene"]
     shots = load_scene(scene).shots  # (the nozzle's count, or the injected rows)
-    result = simulate(_merge(scene, {"outputs": {"trajectories": shots, "events": True}}))
+    recorded = _merge(scene, {"outputs": {"trajectories": shots, "events": True}})
+    compile_kernel(recorded)  # (first: the run's wall time, which the stall check reads, is then
+    # the run's own, not numba's compile of its specialisation, a minute on a slow machine)
+    result = simulate(recorded)
     step = result.scene.step * 1e6
     halved = simulate(_merge(scene, {"solver": {"step_us": step / 2},
                                      "outputs": {"events": True}}))  # standard_errors needs them
