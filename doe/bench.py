@@ -57,6 +57,7 @@ from solver.step import DEFAULT_TOLERANCE
 
 REFERENCE = {"dimension": 2, "shots": 250, "seed": 1}
 REFERENCE_3D = {**REFERENCE, "dimension": 3}
+REFERENCE_SCENES = {"reference 2D (Table 1)": REFERENCE, "reference 3D (Table 1)": REFERENCE_3D}
 PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline", "large",
          "sobol", "against", "profile")
 DEFAULT_PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline")
@@ -1189,7 +1190,7 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
     other = Path(other).resolve()
     from doe.dataset import HERE
 
-    scenes = [REFERENCE, REFERENCE_3D]
+    scenes = list(REFERENCE_SCENES.values())
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     pinned = len(cores) >= 2  # (the cores this process may use: a container may allow others)
     got: dict[str, list[list[dict]]] = {"this": [], "other": []}
@@ -1214,7 +1215,7 @@ def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
             got[side].append([json.loads(line) for line in out.splitlines()
                               if line.startswith("{")])
     rows, table = [], []
-    for n, label in enumerate(("reference 2D (Table 1)", "reference 3D (Table 1)")):
+    for n, label in enumerate(REFERENCE_SCENES):
         this = [run[n] for run in got["this"]]
         that = [run[n] for run in got["other"]]
         row = {"scene": label, "shots": this[0]["shots"]}
@@ -1251,8 +1252,7 @@ def profile_part(seconds: float = 10.0, top: int = 14) -> Section:
         raise InputError("bench part 'profile' needs Linux perf, allowed to sample this user's "
                          "processes (kernel.perf_event_paranoid at most 2)")
     rows, body = [], []
-    for label, scene in (("reference 2D (Table 1)", REFERENCE),
-                         ("reference 3D (Table 1)", REFERENCE_3D)):
+    for label, scene in REFERENCE_SCENES.items():
         got = profile.profile(scene, seconds)
         kernel = sum(s["share"] for s in got["stages"] if s["stage"].startswith("solver."))
         table = [[s["stage"], f"{100 * s['share']:.1f}%", f"{s['ms_per_run']:.3f}",

@@ -544,24 +544,21 @@ def table_convergence(sizes=TABLE_SIZES, samples: int = 3000, shots: int = 12,
 
 def table_kernel_times(sizes=TABLE_SIZES, rounds: int = 5, runs: int = 20) -> pd.DataFrame:
     """The reference scenes' kernel time per jet table size, in 2D and 3D: medians over rounds
-    of each round's median of ``runs`` runs, the sizes interleaved in every round (one process,
-    after a warm-up run of each). What the table's size costs a run: the lookups are the
-    kernel's one scattered memory access, so a table that outgrows the cache slows every run."""
-    scenes = {d: {"dimension": d, "shots": 250, "seed": 1} for d in (2, 3)}
-    for size in sizes:
-        with flow_table_resolution(*size):
-            for scene in scenes.values():
-                simulate(scene)
+    of each round's medians of ``runs`` runs (bench.interleaved, the two scenes interleaved),
+    the sizes in turn in every round (one process). What the table's size costs a run: the
+    lookups are the kernel's one scattered memory access, so a table that outgrows the cache
+    slows every run."""
+    from doe.bench import REFERENCE, REFERENCE_3D, interleaved
+
+    scenes = {2: REFERENCE, 3: REFERENCE_3D}
     kernel, whole = {}, {}
     for _ in range(rounds):
         for size in sizes:
             with flow_table_resolution(*size):
-                for d, scene in scenes.items():
-                    timings = [simulate(scene).timings for _ in range(runs)]
-                    kernel.setdefault((d, size), []).append(
-                        float(np.median([t["kernel"] for t in timings])))
-                    whole.setdefault((d, size), []).append(
-                        float(np.median([t["total"] for t in timings])))
+                got = interleaved(scenes, runs)  # (after a warm-up run of each at this size)
+            for d in scenes:
+                kernel.setdefault((d, size), []).append(got[d]["kernel_s"])
+                whole.setdefault((d, size), []).append(got[d]["seconds"])
     return pd.DataFrame([{"dimension": d, "nr": size[0], "nz": size[1],
                           "kernel_ms": 1e3 * float(np.median(kernel[d, size])),
                           "whole_ms": 1e3 * float(np.median(whole[d, size])),
