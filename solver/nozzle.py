@@ -1,8 +1,10 @@
 """Shots leaving the nozzle: the paper's four assumptions and the emission rate (PHYSICS.md).
 
 Numpy draws the random numbers, seeded from the scene, and a small numba function turns them
-into shots. Each random quantity has its own child stream of the scene seed, so sampling the
-shots in chunks of any size gives the same shots as sampling them all at once.
+into shots. Every shot takes the same count of uniform numbers from one child stream of the
+scene seed, whatever the scene asks of them, so sampling the shots in chunks of any size gives
+the same shots as sampling them all at once, and a speed jitter or a size mix leaves the other
+draws as they were.
 """
 
 from __future__ import annotations
@@ -45,9 +47,14 @@ def jet_parameters(scene: Scene) -> tuple[float, float]:
     return k, scene.exit_velocity / mean_exit_factor(k, scene.dimension)
 
 
-# each random quantity's child stream of the scene seed, by spawn key (fixed: a stream added
-# with a new key leaves the others; 1 and 4 were the 3D azimuths', now drawn with the position)
-STREAMS = {"position": 0, "angle": 2, "jitter": 3, "size": 5}
+# the spawn key of the shots' child stream of the scene seed (0-5 were those of a stream per
+# quantity: position, azimuths, tilt, jitter, size; one stream costs a run one generator, which
+# cold costs about 100 us, a thirtieth of the reference scene)
+SHOT_STREAM = 6
+# uniform numbers each shot takes, in its row: the exit position (2D; 3D: with its azimuth and
+# the tilt's), two for a Box-Muller pair of normals (the tilt's, the jitter's) and the size class
+POSITION_COLUMNS = {2: 1, 3: 3}
+UNIFORMS_PER_SHOT = {d: c + 3 for d, c in POSITION_COLUMNS.items()}
 
 
 @dataclass
@@ -57,19 +64,18 @@ class Nozzle:
     scene: Scene
 
     def __post_init__(self) -> None:
-        self._generators: dict[str, np.random.Generator] = {}
+        self._generator: np.random.Generator | None = None
         self.k, self.centreline_velocity = jet_parameters(self.scene)
         self.rate = emission_rate(self.scene)
         self.emitted = 0
 
-    def _stream(self, name: str) -> np.random.Generator:
-        """The generator of one stream, made when first drawn from (a scene without jitter or
-        sizes draws from two). Its seed is SeedSequence(seed).spawn(n)'s child at the stream's
-        key, made alone (spawning them all cost 40 us a run; each costs 15)."""
-        if name not in self._generators:
-            self._generators[name] = np.random.default_rng(np.random.SeedSequence(
-                self.scene.seed, spawn_key=(STREAMS[name],)))
-        return self._generators[name]
+    def _stream(self) -> np.random.Generator:
+        """The shots' generator, made when first drawn from: SeedSequence(seed).spawn(n)'s
+        child at SHOT_STREAM, made alone (spawning them all cost 40 us a run)."""
+        if self._generator is None:
+            self._generator = np.random.default_rng(np.random.SeedSequence(
+                self.scene.seed, spawn_key=(SHOT_STREAM,)))
+        return self._generator
 
     def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:
         """(times (count,), states (count, 6) = x, y, z, vx, vy, vz) of the next count shots;
@@ -83,31 +89,31 @@ class Nozzle:
             if s.sized:
                 states = np.column_stack([states, s.initial_classes[first:first + count]])
             return np.zeros(count), states
-        times = np.arange(first, first + count) / self.rate
-        # numpy draws the streams, one numba call makes the shots of them (numpy's fixed cost per
-        # call was most of the time on a few hundred shots). A shot's draws are the same however
-        # the shots are chunked: (u, azimuth, tilt azimuth) rows in 3D; the tilt's Gaussians in
-        # pairs, one kept
-        uniform = self._stream("position").random(count if s.dimension == 2 else (count, 3))
-        normal = self._stream("angle").standard_normal((count, 2))
-        jitter = (self._stream("jitter").standard_normal(count) if s.speed_jitter
-                  else np.empty(0))  # (0: not drawn; no other stream depends on it)
+        # numpy draws a row of uniforms a shot, one numba call makes the shots of them (numpy's
+        # fixed cost per call was most of the time on a few hundred shots)
+        uniform = self._stream().random((count, UNIFORMS_PER_SHOT[s.dimension]))
+        times = np.empty(count)
         states = np.empty((count, 7 if s.sized else 6))
-        if s.sized:  # each shot's class, by number: the classes' mass shares are their fractions
-            states[:, 6] = self._stream("size").choice(len(s.diameters), size=count,
-                                                       p=s.number_fractions)
-        uniform = uniform.reshape(count, 1 if s.dimension == 2 else 3)
-        _make_shots(states, uniform, normal, jitter, self.k, self.centreline_velocity,
-                    s.speed_jitter, s.divergence_edge, s.spread_edge, s.nozzle_radius, s.standoff)
+        if s.sized:  # each shot's class, by number (the classes' mass shares are their
+            # fractions): the inverse of the classes' cumulative share at the last uniform
+            cumulative = np.cumsum(s.number_fractions)
+            states[:, 6] = np.minimum(np.searchsorted(cumulative / cumulative[-1],
+                                                      uniform[:, -1], side="right"),
+                                      len(cumulative) - 1)
+        _make_shots(times, states, uniform, first, self.rate, POSITION_COLUMNS[s.dimension],
+                    self.k, self.centreline_velocity, s.speed_jitter, s.divergence_edge,
+                    s.spread_edge, s.nozzle_radius, s.standoff)
         return times, states
 
 
 @njit
-def _make_shots(states, uniform, normal, jitter, k, centreline_velocity, speed_jitter,
-                divergence_edge, spread_edge, radius, standoff):
-    """states[:, :6] = x, y, z, vx, vy, vz of the shots drawn as uniform ((count, 1) in 2D, the
-    exit position; (count, 3) in 3D, with the azimuths of the position and of the random tilt),
-    normal (count, 2): the random tilt's Gaussian in column 0, and jitter (count, or empty).
+def _make_shots(times, states, uniform, first, rate, positions, k, centreline_velocity,
+                speed_jitter, divergence_edge, spread_edge, radius, standoff):
+    """times, states[:, :6] = x, y, z, vx, vy, vz of the shots first, first + 1, ... (leaving
+    at rate shots/s), drawn as uniform, a row a shot: its
+    first `positions` columns the exit position (2D; 3D: with the azimuths of the position and
+    of the random tilt), the next two a Box-Muller pair of standard normals, the random tilt's
+    Gaussian and the speed jitter's.
 
     The exit position over R, rho, is uniform on the segment in 2D (signed) and over the disk's
     area in 3D; the speed is the jet's Gaussian there, W_c exp(-rho^2 / k). The mean divergence
@@ -115,24 +121,29 @@ def _make_shots(states, uniform, normal, jitter, k, centreline_velocity, speed_j
     both dimensions (the 2D model's Gaussian is its section), pointing radially outward or
     inward in 2D and at a uniform azimuth about the radial direction in 3D: two Gaussian tilt
     axes would make it Rayleigh, 1.4x wider."""
-    planar = uniform.shape[1] == 1
+    planar = positions == 1
     for i in range(states.shape[0]):
+        times[i] = (first + i) / rate
+        # Box-Muller: 1 - u is in (0, 1], so the log is finite
+        gauss = math.sqrt(-2.0 * math.log(1.0 - uniform[i, positions]))
+        angle = 2.0 * math.pi * uniform[i, positions + 1]
+        tilt_normal, jitter_normal = gauss * math.cos(angle), gauss * math.sin(angle)
         if planar:
             rho = 2.0 * uniform[i, 0] - 1.0
             rx, ry = np.sign(rho), 0.0
-            random_x, random_y = normal[i, 0] * rx, 0.0
+            random_x, random_y = tilt_normal * rx, 0.0
         else:
             rho = math.sqrt(uniform[i, 0])
             phi = 2.0 * math.pi * uniform[i, 1]
             psi = 2.0 * math.pi * uniform[i, 2]
             rx, ry = math.cos(phi), math.sin(phi)
-            size = abs(normal[i, 0])
+            size = abs(tilt_normal)
             cos_psi, sin_psi = math.cos(psi), math.sin(psi)
             random_x = size * (cos_psi * rx - sin_psi * ry)
             random_y = size * (cos_psi * ry + sin_psi * rx)
         speed = centreline_velocity * math.exp(-rho * rho / k)
-        if jitter.size > 0:
-            speed *= 1.0 + speed_jitter * jitter[i]
+        if speed_jitter != 0.0:
+            speed *= 1.0 + speed_jitter * jitter_normal
         spread = abs(rho)
         mean_tilt, random_tilt = divergence_edge * spread, spread_edge * spread
         tilt_x = mean_tilt * rx + random_tilt * random_x

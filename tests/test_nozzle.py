@@ -73,3 +73,36 @@ def test_exit_positions_are_uniform_and_the_mean_speed_is_the_exit_velocity(dime
     speed = np.linalg.norm(states[:, 3:], axis=1)
     sd = speed.std()
     assert speed.mean() == pytest.approx(sc.exit_velocity, abs=4 * sd / math.sqrt(N))
+
+
+@pytest.mark.parametrize("dimension", [2, 3])
+def test_the_speed_jitter_is_gaussian_and_leaves_the_other_draws_as_they_were(dimension):
+    plain, sc = exit_shots(dimension)
+    jittered, _ = exit_shots(dimension, speed_jitter=0.1)
+    # the same positions and directions: the jitter has its own normal in each shot's draws
+    assert np.array_equal(jittered[:, :3], plain[:, :3])
+    # speed = the jet's speed at the exit position (plain) x (1 + 0.1 N(0, 1)), same direction
+    factor = np.linalg.norm(jittered[:, 3:], axis=1) / np.linalg.norm(plain[:, 3:], axis=1)
+    assert np.allclose(jittered[:, 3:], plain[:, 3:] * factor[:, None], rtol=1e-12, atol=0)
+    normal = (factor - 1.0) / 0.1
+    assert stats.kstest(normal, "norm").pvalue > 1e-4
+    assert abs(normal.mean()) < 4 / math.sqrt(N)
+    assert normal.std() == pytest.approx(1.0, abs=4 * math.sqrt(0.5 / N))  # se of an sd
+    # independent of the tilt's normal (|N| s at the edge): the squares uncorrelated, within
+    # 4 standard errors (1 / sqrt(n)); the same normal for both would correlate them fully
+    tilt = polar_angle(plain) / edge_share(plain, sc)
+    assert abs(np.corrcoef(normal**2, tilt**2)[0, 1]) < 4 / math.sqrt(N)
+
+
+@pytest.mark.parametrize("dimension", [2, 3])
+def test_a_size_mix_draws_each_class_by_number_and_leaves_the_exit_states_as_they_were(dimension):
+    plain, _ = exit_shots(dimension)
+    sieve = [[0.85, 0.25], [1.18, 0.5], [1.7, 0.25]]
+    sc = load_scene({"dimension": dimension, "shots": N, "seed": 11,
+                     "shot": {"diameter_mm": {"sieve": sieve}}})
+    _, sized = Nozzle(sc).sample(N)
+    assert np.array_equal(sized[:, :6], plain)  # the exit states do not depend on the size
+    counts = np.bincount(sized[:, 6].astype(int), minlength=len(sc.diameters))
+    expected = sc.number_fractions * N
+    # multinomial counts: each within 4 standard errors of its expectation
+    assert np.all(np.abs(counts - expected) < 4 * np.sqrt(expected * (1 - sc.number_fractions)))
