@@ -132,9 +132,11 @@ DERIVED_HISTOGRAMS: dict[str, tuple[str, str, str]] = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Histogram:
-    """Counts (or summed weights) over bins; ``edges`` has one more entry than ``counts``."""
+    """Counts (or summed weights) over bins; ``edges`` has one more entry than ``counts``. (Not
+    frozen, as its arrays are not: a frozen dataclass's fields cost its init 4x, and a run
+    makes seven of these.)"""
 
     name: str
     edges: np.ndarray
