@@ -3,6 +3,7 @@ law as printed in physics.md, conservation laws, and the invariants of the conta
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -16,7 +17,7 @@ from solver.contacts import collide
 from solver.drag import drag_coefficient, drag_rate, drag_rate_near, relax_factor
 from solver.flow import jet_velocity
 from solver.nozzle import jet_parameters
-from solver.scene import load_scene
+from solver.scene import Scene, frozen_instance, load_scene
 from solver.step import (
     EULER_STEP_PER_DRAG_TIME,
     MAX_STEP,
@@ -655,3 +656,16 @@ def test_the_swept_box_filter_never_rejects_a_pair_that_meets():
             assert not apart, (kin, radii)
         rejected += apart
     assert met > 1000 and rejected > 0.5 * (4000 - met)  # measured: 1573 met, 1636 of 2427
+
+
+def test_a_scene_is_the_object_its_dataclass_would_build_and_stays_frozen():
+    sc = load_scene({"dimension": 3, "shots": 10, "shot": {"diameter_mm": {"sieve": [[1.0, 0.5],
+                                                                               [1.4, 0.5]]}}})
+    fields = {f.name: getattr(sc, f.name) for f in dataclasses.fields(Scene)}
+    rebuilt = Scene(**fields)  # the generated __init__
+    assert vars(sc).keys() == vars(rebuilt).keys()
+    assert all(getattr(rebuilt, name) is value for name, value in fields.items())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sc.shots = 1
+    with pytest.raises(TypeError, match="missing fields"):
+        frozen_instance(Scene, **{k: v for k, v in fields.items() if k != "size_fractions"})
