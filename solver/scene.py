@@ -267,13 +267,14 @@ def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
         path = f"{prefix}{key}"
         if not isinstance(key, str):
             raise SceneError(f"scene key {path!r} must be a string")
-        is_section = path in SECTIONS
-        if isinstance(value, Mapping) and is_section:
-            flat.update(_flatten(value, path + "."))
-        elif is_section and path not in SCHEMA:
-            raise SceneError(f"scene key {path!r} is a section and must be a mapping")
-        else:
-            flat[path] = value
+        if path in SECTIONS:  # (first: the Mapping test is an ABC's, slow, and most keys are
+            # not sections)
+            if isinstance(value, Mapping):
+                flat.update(_flatten(value, path + "."))
+                continue
+            if path not in SCHEMA:
+                raise SceneError(f"scene key {path!r} is a section and must be a mapping")
+        flat[path] = value
     return flat
 
 
@@ -513,15 +514,21 @@ def _validated(given_tree: Mapping) -> Scene:
         if path not in SCHEMA:
             raise SceneError(f"unknown scene key {path!r}{unknown_key_hint(path)}")
     default_values, default_source = _checked_defaults()
+    # a value that restates its default (of the same type; NaN never does) has the default's
+    # check and its place in the source already: a study's runs give every key (normalised
+    # scenes), and checking each again was most of their load_scene (540 us a run)
+    changed = [path for path, value in given.items()
+               if not (type(value) is type(default_values[path])
+                       and value == default_values[path])]
     values = dict(default_values)
     source = {key: dict(part) if type(part) is dict else part
               for key, part in default_source.items()}
-    for path in sorted(given, key=SCHEMA_ORDER.__getitem__):  # in the schema's order: a
+    for path in sorted(changed, key=SCHEMA_ORDER.__getitem__):  # in the schema's order: a
         # scene's first error is the same every time
         values[path] = _check_value(path, given[path], SCHEMA[path])
         _set(source, path, _copied(values[path]))
     # the given values' slips: no default is one (_checked_defaults)
-    return _build(values, source, unit_slips({path: values[path] for path in given}))
+    return _build(values, source, unit_slips({path: values[path] for path in changed}))
 
 
 @functools.cache

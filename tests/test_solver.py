@@ -669,3 +669,18 @@ def test_a_scene_is_the_object_its_dataclass_would_build_and_stays_frozen():
         sc.shots = 1
     with pytest.raises(TypeError, match="missing fields"):
         frozen_instance(Scene, **{k: v for k, v in fields.items() if k != "size_fractions"})
+
+
+def test_a_scene_restating_every_default_loads_as_the_sparse_scene_and_is_still_checked():
+    from solver.scene import default_scene
+
+    sparse = {"dimension": 3, "shots": 40, "seed": 5, "plate": {"restitution": 0.6}}
+    full = default_scene()  # every key, as a study's normalised runs give them
+    full.update(dimension=3, shots=40, seed=5)
+    full["plate"]["restitution"] = 0.6
+    a, b = load_scene(sparse), load_scene(full)
+    assert a == b  # every field (the dataclass's eq), the source among them
+    # a default restated in another type is checked as given: 1 is not true
+    full["physics"]["gravity"] = 1
+    with pytest.raises(SceneError, match="physics.gravity"):
+        load_scene(full)
