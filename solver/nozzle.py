@@ -110,10 +110,9 @@ class Nozzle:
 def _make_shots(times, states, uniform, first, rate, positions, k, centreline_velocity,
                 speed_jitter, divergence_edge, spread_edge, radius, standoff):
     """times, states[:, :6] = x, y, z, vx, vy, vz of the shots first, first + 1, ... (leaving
-    at rate shots/s), drawn as uniform, a row a shot: its
-    first `positions` columns the exit position (2D; 3D: with the azimuths of the position and
-    of the random tilt), the next two a Box-Muller pair of standard normals, the random tilt's
-    Gaussian and the speed jitter's.
+    at rate shots/s), drawn as uniform, a row a shot: its first `positions` columns the exit
+    position (2D; 3D: with the azimuths of the position and of the random tilt), the next two a
+    Box-Muller pair of standard normals, the random tilt's Gaussian and the speed jitter's.
 
     The exit position over R, rho, is uniform on the segment in 2D (signed) and over the disk's
     area in 3D; the speed is the jet's Gaussian there, W_c exp(-rho^2 / k). The mean divergence
