@@ -118,6 +118,27 @@ Scratch = namedtuple("Scratch", ["boxes", "gaps", "candidates", "near", "nearby"
 T, STEP, ACTIVE, NEXT = 0, 1, 2, 3
 
 
+def fields(value: tuple | None) -> tuple | None:
+    """A named tuple as the plain tuple of its fields (None stays None): how run takes its
+    named tuples. numba types a call's plain tuple (of scalars, arrays, None) in C and a named
+    tuple in Python, about 4 us each, warm or cold: run's five were most of its dispatch."""
+    return None if value is None else tuple(value)
+
+
+def rebuilt(kind, fields):
+    """kind(*fields), or None for None: in run, its named tuples from their fields."""
+    return None if fields is None else kind(*fields)
+
+
+@overload(rebuilt)
+def _rebuilt(kind, fields):
+    # chosen by the fields' type as run compiles: a conditional expression would make the
+    # result an Optional, tested at run time, and no None test below could prune a branch
+    if isinstance(fields, types.NoneType):
+        return lambda kind, fields: None
+    return lambda kind, fields: kind(*fields)
+
+
 def new_state(capacity: int) -> State:
     return State(kin=np.zeros((capacity, KIN_COLUMNS)),
                  tag=np.zeros((capacity, TAG_COLUMNS), dtype=np.int64),
@@ -1451,11 +1472,26 @@ def new_scratch(capacity, cells_per_shot):
 
 
 @njit
-def run(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, counters, hist,
-        ranges, impact_log, collision_log, trajectory_log, trajectory_shots, trajectory_stride,
-        sizes):
+def run(state, inj_times, inj_states, more_shots, params, flow, drag_fields, contacts_fields,
+        queue, counters, hist, ranges, impact_log, collision_log, trajectory_log,
+        trajectory_shots, trajectory_stride, sizes_fields):
     """Step until every shot has left (DONE), the time limit (TIME_LIMIT), or the kernel needs
-    room (NEED_ROOM) or the next chunk of shots (NEED_SHOTS). Returns (code, queue)."""
+    room (NEED_ROOM) or the next chunk of shots (NEED_SHOTS). Returns (code, queue).
+
+    state, params, drag_fields, contacts_fields and sizes_fields: the fields of a State,
+    Params, Drag, Contacts and Sizes (or None), as plain tuples (fields(): a faster call)."""
+    return steps(State(*state), inj_times, inj_states, more_shots, Params(*params), flow,
+                 rebuilt(Drag, drag_fields), rebuilt(Contacts, contacts_fields), queue,
+                 counters, hist, ranges, impact_log, collision_log, trajectory_log,
+                 trajectory_shots, trajectory_stride, rebuilt(Sizes, sizes_fields))
+
+
+@njit
+def steps(s, inj_times, inj_states, more_shots, p, flow, drag, contacts, queue, counters, hist,
+          ranges, impact_log, collision_log, trajectory_log, trajectory_shots, trajectory_stride,
+          sizes):
+    """run's time loop, on the named tuples (arguments: numba prunes each branch that a None
+    among them rules out)."""
     kin, tag, clock = s.kin, s.tag, s.clock
     h = p.step
     capacity = kin.shape[0]

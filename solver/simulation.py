@@ -71,9 +71,10 @@ def simulate(scene: Mapping | str | Path | Scene) -> SimulationResult:
     shot_classes = [states[:, 6]] if on.sizes and tables else []  # each shot's, for the tables
     setup_done = time.perf_counter()
     while True:
-        code, queue = K.run(state, times, states, nozzle.emitted < sc.shots, params, flow, drag,
-                            contacts, queue, counters, hist, ranges, impact_log, collision_log,
-                            trajectory_log, sc.trajectories, sc.trajectory_stride, sizes)
+        code, queue = K.run(K.fields(state), times, states, nozzle.emitted < sc.shots,
+                            K.fields(params), flow, K.fields(drag), K.fields(contacts), queue,
+                            counters, hist, ranges, impact_log, collision_log, trajectory_log,
+                            sc.trajectories, sc.trajectory_stride, K.fields(sizes))
         if code == K.NEED_ROOM:
             state = K.grow_state(state, 2 * len(state.kin))
             if sizes is not None:
