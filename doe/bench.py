@@ -1181,7 +1181,14 @@ def _checkout_name(root: Path) -> str:
     return f"{commit[:7]}{' with uncommitted changes' if dirty else ''} ({root})"
 
 
-def against_part(other: Path, rounds: int = 6, runs: int = 40) -> Section:
+# rounds and runs of the against part: on a shared machine a process may run 1.3x slower than
+# the next for the whole of its life (the same code, one process after another, kernel and
+# Python alike), so many short rounds (processes) steady the median better than a few long
+# ones (three invocations of 6 rounds of 40 runs gave 1.02x, 1.04x and 1.21x for one change)
+AGAINST_ROUNDS, AGAINST_RUNS = 16, 20
+
+
+def against_part(other: Path, rounds: int = AGAINST_ROUNDS, runs: int = AGAINST_RUNS) -> Section:
     """The reference scenes (2D, 3D) by this checkout and by another, each round one process of
     each at once, pinned one per core and swapping cores the next round, so that both see the
     machine's drift alike (where pinning is not possible: one after the other, swapping the
@@ -1306,7 +1313,8 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path,
     if part == "sobol":
         return sobol_part(N=32 if quick else 256)
     if part == "against":  # (run_bench checks that against is given)
-        return against_part(against, rounds=2 if quick else 6, runs=rep or (5 if quick else 40))
+        return against_part(against, rounds=2 if quick else AGAINST_ROUNDS,
+                            runs=rep or (5 if quick else AGAINST_RUNS))
     if part == "profile":
         return profile_part(seconds=2.0 if quick else 10.0)
     raise ValueError(f"unknown bench part {part!r}; parts: {', '.join(PARTS)}")

@@ -1,15 +1,17 @@
 """Shots leaving the nozzle: the paper's four assumptions and the emission rate (PHYSICS.md).
 
 Numpy draws the random numbers, seeded from the scene, and a small numba function turns them
-into shots. Every shot takes the same count of uniform numbers from one child stream of the
-scene seed, whatever the scene asks of them, so sampling the shots in chunks of any size gives
-the same shots as sampling them all at once, and a speed jitter or a size mix leaves the other
-draws as they were.
+into shots. Every shot takes the same count of uniform numbers from one stream of the scene
+seed, whatever the scene asks of them, and the stream is counter-based (Philox), so a chunk of
+shots starts where its first shot's numbers lie: sampling in chunks of any size gives the same
+shots as sampling them all at once, and a speed jitter or a size mix leaves the other draws as
+they were.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,12 +49,13 @@ def jet_parameters(scene: Scene) -> tuple[float, float]:
     return k, scene.exit_velocity / mean_exit_factor(k, scene.dimension)
 
 
-# the spawn key of the shots' child stream of the scene seed (0-5 were those of a stream per
-# quantity: position, azimuths, tilt, jitter, size; one stream costs a run one generator, which
-# cold costs about 100 us, a thirtieth of the reference scene)
-SHOT_STREAM = 6
-# uniform numbers each shot takes, in its row: the exit position (2D; 3D: with its azimuth and
-# the tilt's), two for a Box-Muller pair of normals (the tilt's, the jitter's) and the size class
+# the shots' stream: Philox keyed (scene seed, SHOT_STREAM), a key being the generator's own
+# stream id. A generator made afresh each run (a PCG64 of a SeedSequence child, spawn keys 0-6
+# before) cost it about 110 us cold, a fifteenth of the 2D reference scene; setting the key
+# and counter of a kept Philox costs 14
+SHOT_STREAM = 7
+PHILOX_WORDS = 4  # 64-bit words a Philox counter step makes; random() takes one a number
+_KEPT = threading.local()  # each thread's Philox and its Generator: a sample sets their state
 POSITION_COLUMNS = {2: 1, 3: 3}
 UNIFORMS_PER_SHOT = {d: c + 3 for d, c in POSITION_COLUMNS.items()}
 
@@ -64,18 +67,9 @@ class Nozzle:
     scene: Scene
 
     def __post_init__(self) -> None:
-        self._generator: np.random.Generator | None = None
         self.k, self.centreline_velocity = jet_parameters(self.scene)
         self.rate = emission_rate(self.scene)
         self.emitted = 0
-
-    def _stream(self) -> np.random.Generator:
-        """The shots' generator, made when first drawn from: SeedSequence(seed).spawn(n)'s
-        child at SHOT_STREAM, made alone (spawning them all cost 40 us a run)."""
-        if self._generator is None:
-            self._generator = np.random.default_rng(np.random.SeedSequence(
-                self.scene.seed, spawn_key=(SHOT_STREAM,)))
-        return self._generator
 
     def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:
         """(times (count,), states (count, 6) = x, y, z, vx, vy, vz) of the next count shots;
@@ -91,7 +85,7 @@ class Nozzle:
             return np.zeros(count), states
         # numpy draws a row of uniforms a shot, one numba call makes the shots of them (numpy's
         # fixed cost per call was most of the time on a few hundred shots)
-        uniform = self._stream().random((count, UNIFORMS_PER_SHOT[s.dimension]))
+        uniform = shot_uniforms(s.seed, first, count, UNIFORMS_PER_SHOT[s.dimension])
         times = np.empty(count)
         states = np.empty((count, 7 if s.sized else 6))
         if s.sized:  # each shot's class, by number (the classes' mass shares are their
@@ -104,6 +98,24 @@ class Nozzle:
                     self.k, self.centreline_velocity, s.speed_jitter, s.divergence_edge,
                     s.spread_edge, s.nozzle_radius, s.standoff)
         return times, states
+
+
+def shot_uniforms(seed: int, first: int, count: int, columns: int) -> np.ndarray:
+    """(count, columns) uniforms on [0, 1): the rows of shots first, first + 1, ... of the
+    scene seed's stream, Philox(key=(seed, SHOT_STREAM)) read from where shot `first` starts."""
+    if not hasattr(_KEPT, "bits"):
+        _KEPT.bits = np.random.Philox(key=0)
+        _KEPT.generator = np.random.Generator(_KEPT.bits)
+    steps, words = divmod(first * columns, PHILOX_WORDS)
+    _KEPT.bits.state = {
+        "bit_generator": "Philox",
+        "state": {"counter": np.array([steps, 0, 0, 0], np.uint64),
+                  "key": np.array([seed, SHOT_STREAM], np.uint64)},
+        "buffer": np.zeros(PHILOX_WORDS, np.uint64), "buffer_pos": PHILOX_WORDS,
+        "has_uint32": 0, "uinteger": 0}
+    if words:
+        _KEPT.bits.random_raw(words)
+    return _KEPT.generator.random((count, columns))
 
 
 @njit

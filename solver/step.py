@@ -21,7 +21,7 @@ So the step is a fixed fraction of tau, capped, both scaled by the tolerance: at
 the error grows with the step (capped at 2 ms at every tolerance before, d 3.35 mm at 47.78 m/s
 reached 0.93 of 1e-4). ``peen-doe verify convergence`` measures the error it gives at the corners
 (``doe.verify.tolerance_check``), where these constants were calibrated, with a margin: worst
-corners 0.49 (2D) and 0.47 (3D) of 3e-4, 0.57 and 0.59 of 1e-4, 0.39 and 0.41 of 1e-3.
+corners 0.50 (2D) and 0.47 (3D) of 3e-4, 0.58 and 0.66 of 1e-4, 0.38 and 0.41 of 1e-3.
 ``euler`` (first order, for comparison) keeps the fraction calibrated before the substeps,
 7e-4 tau, which its error is not held to.
 """

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from solver.nozzle import Nozzle
+from solver.nozzle import SHOT_STREAM, UNIFORMS_PER_SHOT, Nozzle, shot_uniforms
 from solver.scene import load_scene
 
 N = 200_000
@@ -106,3 +106,24 @@ def test_a_size_mix_draws_each_class_by_number_and_leaves_the_exit_states_as_the
     expected = sc.number_fractions * N
     # multinomial counts: each within 4 standard errors of its expectation
     assert np.all(np.abs(counts - expected) < 4 * np.sqrt(expected * (1 - sc.number_fractions)))
+
+
+@pytest.mark.parametrize("dimension", [2, 3])
+def test_chunks_read_the_seed_stream_where_their_first_shot_starts(dimension):
+    """The rows are a fresh Philox(key=(seed, SHOT_STREAM)) stream's, whatever the chunks (3D
+    rows take 6 numbers: a chunk may start inside the generator's 4-number counter step)."""
+    columns = UNIFORMS_PER_SHOT[dimension]
+    fresh = np.random.Generator(np.random.Philox(key=np.array([11, SHOT_STREAM], np.uint64)))
+    expected = fresh.random((40, columns))
+    parts = [shot_uniforms(11, first, count, columns) for first, count in ((0, 7), (7, 1),
+                                                                           (8, 32))]
+    assert np.array_equal(np.concatenate(parts), expected)
+    assert not np.array_equal(shot_uniforms(12, 0, 40, columns), expected)  # another seed
+    # and the nozzle's shots, in chunks of 7 and at once
+    sc = load_scene({"dimension": dimension, "shots": 40, "seed": 11})
+    whole = Nozzle(sc).sample(40)
+    nozzle = Nozzle(sc)
+    chunked = [nozzle.sample(7) for _ in range(6)]
+    for got, want in zip((np.concatenate([c[k] for c in chunked]) for k in (0, 1)), whole,
+                         strict=True):
+        assert np.array_equal(got, want)
