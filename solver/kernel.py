@@ -1306,7 +1306,9 @@ def drift_for_logs(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, count
                start_time, n_waiting)
 
 
-@overload(drift_for_logs)
+# (its call borrows, as drift does: numba counted a reference to each of its 34 arrays on
+# entry and released it on exit, each step, 3 % of the 2D reference scene's samples)
+@overload(drift_for_logs, jit_options={"_nrt": False})
 def _drift_for_logs(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist,
                     ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
                     scratch, start_time, n_waiting):
