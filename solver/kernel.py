@@ -1306,16 +1306,14 @@ def drift_for_logs(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, count
                start_time, n_waiting)
 
 
-# (its call borrows, as drift does: numba counted a reference to each of its 34 arrays on
-# entry and released it on exit, each step, 3 % of the 2D reference scene's samples)
-@overload(drift_for_logs, jit_options={"_nrt": False})
-def _drift_for_logs(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist,
-                    ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
-                    scratch, start_time, n_waiting):
-    logged = not all(isinstance(log, types.NoneType)
-                     for log in (impact_log, collision_log, trajectory_log))
-    one = logging_drift if logged else drift
+def _logged(impact_log, collision_log, trajectory_log) -> bool:
+    """Whether any of the logs (numba types, as an overload sees them) is on."""
+    return not all(isinstance(log, types.NoneType)
+                   for log in (impact_log, collision_log, trajectory_log))
 
+
+def _calling(one):
+    """drift_for_logs' implementation: a call of one (drift or logging_drift)."""
     def call(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist, ranges,
              impact_log, collision_log, trajectory_log, trajectory_shots, sizes, scratch,
              start_time, n_waiting):
@@ -1323,6 +1321,25 @@ def _drift_for_logs(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, coun
                    ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
                    scratch, start_time, n_waiting)
     return call
+
+
+# Two overloads, each declining the other's types. Without logs the call borrows, as drift does:
+# with numba's reference counts it counted one to each of its 34 arrays on entry and released it
+# on exit, each step, 3 % of the 2D reference scene's samples (inlined into the caller, 2 %: the
+# inlined arguments are counted as variables). With logs it keeps them: the logs' appends, typed
+# in the same compile, need them.
+@overload(drift_for_logs, jit_options={"_nrt": False})
+def _drift_unlogged(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist,
+                    ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
+                    scratch, start_time, n_waiting):
+    return None if _logged(impact_log, collision_log, trajectory_log) else _calling(drift)
+
+
+@overload(drift_for_logs)
+def _drift_logged(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, hist,
+                  ranges, impact_log, collision_log, trajectory_log, trajectory_shots, sizes,
+                  scratch, start_time, n_waiting):
+    return _calling(logging_drift) if _logged(impact_log, collision_log, trajectory_log) else None
 
 
 @njit
