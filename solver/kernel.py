@@ -12,8 +12,8 @@ Leaving out what a scene does not ask for: ``flow`` (None: still air), ``drag`` 
 mass), ``hist`` and the logs (None: not recorded) are
 arguments whose None-ness numba sees at compile time, so each branch they guard is pruned from the
 compiled kernel, and each combination is its own cached specialisation. Only drift and run
-write the event logs: every function below them is the same with and without the logs, and a
-kernel with logs compiles just those two on top of one without.
+(with its time loop, steps) write the event logs: every function below them is the same with
+and without the logs, and a kernel with logs compiles just those on top of one without.
 
 The kernel is resumable: all of its state lives in arrays, and it returns at a step boundary
 when it needs room for more shots or the next chunk of emitted shots, so memory is bounded by the

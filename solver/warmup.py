@@ -6,9 +6,9 @@ cache is loaded, not compiled again, when the kernel's own compile reaches it (t
 looks in the cache first). So the runner first has each worker compile one share of the
 kernel's callees (``compile_share``), then one worker compiles the kernel itself on top of
 them while the other compiles the next kernel (on 2 workers: the base figures', as it draws
-them), which loads every callee but drift and run: the event logs are written by drift, so no
-other function's types depend on them (the base figures' kernel then compiles in 6.6 s
-instead of 11.2 s).
+them), which loads every callee but drift and run (with steps): the event logs are written
+by drift, so no other function's types depend on them (the base figures' kernel then compiles
+in 6.6 s instead of 11.2 s).
 
 Each callee is compiled for the argument types its caller passes, typed from stand-ins of the
 scene's own kernel inputs (``solver.simulation.kernel_inputs``). A stand-in of another type
@@ -31,11 +31,12 @@ from solver.simulation import kernel_inputs, kernel_switches
 # compile event listener, before drift took over release's call of waiting_in_order): kick 2.3 s
 # (with path_velocity), release 2.8 s (with waiting_in_order and wait_again), from_instant 0.8 s,
 # shot_collision 1.1 s; and schedule 3.2 s, to_instant 1.2 s, fill_cells 0.9 s, reorder 0.9 s,
-# plate_impact 0.8 s, _velocity_bounds 0.3 s, grow 0.2 s. Only drift and run are left for the
-# kernel's own compile (about 5 s). Order matters across the shares: a callee another share compiles
-# is loaded if it is in the cache by then, and compiled twice if not. So kick comes first (it
-# compiles path_velocity, which to_instant calls, in its first second; schedule leads the other
-# share), and shot_collision last (it calls to_instant, done by then in the other share).
+# plate_impact 0.8 s, _velocity_bounds 0.3 s, grow 0.2 s. Only drift and run (with steps) are
+# left for the kernel's own compile (about 5 s). Order matters across the shares: a callee
+# another share compiles is loaded if it is in the cache by then, and compiled twice if not.
+# So kick comes first (it compiles path_velocity, which to_instant calls, in its first second;
+# schedule leads the other share), and shot_collision last (it calls to_instant, done by then
+# in the other share).
 SHARES = (("kick", "release", "from_instant", "shot_collision", "sort_by_buckets_into",
            "pending_by_due"),
           ("schedule", "to_instant", "fill_cells", "reorder", "plate_impact",
