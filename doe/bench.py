@@ -1184,7 +1184,7 @@ def _checkout_name(root: Path) -> str:
 # rounds and runs of the against part: on a shared machine a process may run 1.3x slower than
 # the next for the whole of its life (the same code, one process after another, kernel and
 # Python alike), so many short rounds (processes) steady the median better than a few long
-# ones (three invocations of 6 rounds of 40 runs gave 1.02x, 1.04x and 1.21x for one change)
+# ones (6 rounds of 40 runs gave 1.21x, and the next invocation 1.02x, for the same checkouts)
 AGAINST_ROUNDS, AGAINST_RUNS = 16, 20
 
 
