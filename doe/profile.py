@@ -28,7 +28,7 @@ SAMPLE_HZ = 4999  # (prime: no lockstep with a periodic part of the run)
 # the shared objects outside the kernel, by the name perf gives them, and what runs there
 OUTSIDE = (("libpython", "Python (the scene check, the nozzle's draws, the result)"),
            ("_multiarray_umath", "NumPy"), ("_generator", "NumPy's random generator"),
-           ("bit_generator", "NumPy's random generator"), ("_pcg64", "NumPy's random generator"),
+           ("bit_generator", "NumPy's random generator"), ("_philox", "NumPy's random generator"),
            ("_common", "NumPy's random generator"), ("libm", "libm (exp, log, sin, cos)"),
            ("libc", "libc (memory, copies)"), ("_dispatcher", "numba's dispatch"),
            ("_nrt_python", "numba's runtime (reference counts, allocation)"),
