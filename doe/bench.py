@@ -20,6 +20,10 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
 * ``baseline``: each shot integrated by scipy's ``solve_ivp``, collisions ignored (the paper's
   Matlab approach), the air from the series and from the solver's own table, side by side with
   the solver.
+* ``search`` (opt-in, minutes): the drift's choice between its two contact searches (every pair,
+  or cells sized by the velocity bounds) against each forced, on clouds, the dense jet and
+  Table 1 at several steps, for candidate values of the choice's cost constant
+  (``solver.simulation.CELL_COST``): how far each leaves the kernel from the faster search.
 * ``large`` (opt-in, minutes): a 3D scene of 1e6 shots at Table 1's 5 kg/min, and the peak
   memory of 1e4, 1e5 and 1e6 shots; a dense jet (ten times the flow) at 1e4 and 1e5 shots, its
   cost per shot-step against the shots in flight.
@@ -58,10 +62,12 @@ from solver.step import DEFAULT_TOLERANCE
 REFERENCE = {"dimension": 2, "shots": 250, "seed": 1}
 REFERENCE_3D = {**REFERENCE, "dimension": 3}
 REFERENCE_SCENES = {"reference 2D (Table 1)": REFERENCE, "reference 3D (Table 1)": REFERENCE_3D}
-PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline", "large",
-         "sobol", "against", "profile")
+PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline", "search",
+         "large", "sobol", "against", "profile")
 DEFAULT_PARTS = ("scene", "switches", "floors", "scaling", "study", "warmup", "baseline")
-OPT_IN = ("large", "sobol", "against", "profile")
+OPT_IN = ("search", "large", "sobol", "against", "profile")
+SEARCH_COSTS = (4.0, 16.0, 48.0, 96.0)  # the search part's candidates for CELL_COST
+SEARCH_STEPS_US = (2500.0, 625.0, 312.0, 156.0)  # the default step, and finer ones
 SCALING_TARGETS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
 SCALING_TIME_S = 0.004  # simulated time of a scaling run: 20 steps, the cloud falls ~110 mm
 SCALING_STEP_US = 200.0  # fixed, so that every cloud takes the same steps whatever its spread
@@ -965,6 +971,105 @@ def baseline_part(shots: int = 20, repeats: int = 9, solver_shots: int = 250,
 
 
 # --------------------------------------------------------------------------------------------
+# Opt-in: the contact search's choice
+# --------------------------------------------------------------------------------------------
+
+
+def search_scenes(quick: bool = False) -> dict[str, dict]:
+    """The search part's scenes: clouds at the jet's density (the scaling part's), the dense jet
+    and Table 1 in 2D and 3D, the jets at the default step and finer ones."""
+    steps = SEARCH_STEPS_US[:2] if quick else SEARCH_STEPS_US
+    scenes = {}
+    for dimension in (3, 2):
+        for target in ((300, 1000) if quick else (300, 1000, 3000, 10000)):
+            cloud = scaling_scene(dimension, target, True)
+            if cloud is not None:
+                scenes[f"cloud {dimension}D, {target} shots"] = cloud
+    for step in steps:
+        scenes[f"dense jet 3D, step {step:g} us"] = _with(
+            large_scene(1000 if quick else 8000, dense=True), solver={"step_us": step})
+    for dimension, shots in ((3, 3000), (2, 1500)):
+        for step in steps:
+            scenes[f"Table 1 {dimension}D, step {step:g} us"] = _with(
+                {"dimension": dimension, "shots": 300 if quick else shots, "seed": 1},
+                solver={"step_us": step})
+    return scenes
+
+
+def _search_settings(costs: Sequence[float]) -> dict[str, tuple[int | None, float]]:
+    """Each setting of the search part: (ALL_PAIRS_MAX for both dimensions, or None for the
+    default; CELL_COST): the cells forced, every pair forced, the choice at each cost."""
+    return {"cells": (0, 0.0), "every pair": (None, math.inf),
+            **{f"cost {c:g}": (None, c) for c in costs}}
+
+
+def search_part(costs: Sequence[float] = SEARCH_COSTS, repeats: int = 5,
+                quick: bool = False) -> Section:
+    """Kernel time of each search setting on each scene, medians of interleaved runs, and how
+    far each cost leaves the kernel from the faster of the two searches forced."""
+    from solver import simulation
+
+    settings = _search_settings(costs)
+    default_pairs = dict(simulation.ALL_PAIRS_MAX)
+    default_cost = simulation.CELL_COST
+
+    def run(scene: Mapping, setting: tuple[int | None, float]):
+        pairs_max, cost = setting
+        simulation.ALL_PAIRS_MAX.update(default_pairs if pairs_max is None
+                                        else dict.fromkeys(default_pairs, pairs_max))
+        simulation.CELL_COST = cost
+        try:
+            return simulate(scene)
+        finally:
+            simulation.ALL_PAIRS_MAX.update(default_pairs)
+            simulation.CELL_COST = default_cost
+
+    rows, table = [], []
+    for label, scene in search_scenes(quick).items():
+        warm = _with(scene, solver={"max_time_s": 4e-4})  # (its kernel, compiled or loaded)
+        for setting in settings.values():
+            run(warm, setting)
+        kernels = {name: [] for name in settings}
+        collisions = {}
+        for _ in range(repeats):
+            for name, setting in settings.items():
+                result = run(scene, setting)
+                kernels[name].append(result.timings["kernel"])
+                collisions[name] = result.metrics["shot_collisions"]
+        medians = {name: statistics.median(k) for name, k in kernels.items()}
+        faster = min(medians["cells"], medians["every pair"])
+        m = result.metrics
+        row = {"scene": label, "in_flight": m["shot_steps"] / max(m["steps"], 1.0),
+               "same_collisions": len(set(collisions.values())) == 1,
+               **{f"{name}_s": v for name, v in medians.items()},
+               **{f"{name}_ratio": v / faster for name, v in medians.items()}}
+        rows.append(row)
+        table.append([label, f"{row['in_flight']:.0f}"]
+                     + [f"{_ms(medians[name])} ({medians[name] / faster:.2f})"
+                        for name in settings] + ["yes" if row["same_collisions"] else "**no**"])
+    worst = {name: max(r[f"{name}_ratio"] for r in rows) for name in settings}
+    current = f"cost {default_cost:g}"
+    body = "\n".join([
+        "The drift chooses its contact search: every pair's boxes (sorted and swept on x, each "
+        "shot rescanned against every box after a contact) up to `ALL_PAIRS_MAX` shots in "
+        "flight (64 in 2D, 160 in 3D), above it whichever is cheaper by its estimate, "
+        "`CELL_COST` times the cells' candidates against half the pairs "
+        "(`solver/simulation.py`). Each scene's kernel time with the cells forced, every pair "
+        "forced and the choice at each cost; in brackets, against the faster of the two forced "
+        f"searches. Medians of {repeats} interleaved runs in one process; the searches find the "
+        "same contacts (the last column: the same collision count in every setting).",
+        "",
+        _table(["scene", "mean in flight", *settings, "same collisions"], table),
+        "",
+        "Worst ratio over the scenes: " + ", ".join(f"{name} {v:.2f}" for name, v in
+                                                      worst.items())
+        + (f"; the default ({current}) {worst[current]:.2f}." if current in worst else "."),
+    ])
+    return Section("search", "The contact search's choice, against each search forced", body,
+                   rows)
+
+
+# --------------------------------------------------------------------------------------------
 # Opt-in: the large scene and the Sobol study
 # --------------------------------------------------------------------------------------------
 
@@ -1306,6 +1411,8 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path,
     if part == "baseline":
         # (a part of seconds: 9 interleaved repeats steady its medians on a shared machine)
         return baseline_part(shots=5 if quick else 20, repeats=rep or (1 if quick else 9))
+    if part == "search":
+        return search_part(repeats=rep or (1 if quick else 5), quick=quick)
     if part == "large":
         if quick:
             return large_part(shots=(10_000, 100_000), repeats=rep or 1)

@@ -195,7 +195,7 @@ def _add_bench(subparsers: argparse._SubParsersAction) -> None:
                     "interleaved in one invocation. Writes <out>/<part>.md (+ csv, plots) and "
                     "<out>/summary.md (the latest of every part) and prints each part. "
                     f"Default parts: {', '.join(DEFAULT_PARTS)}; opt-in: "
-                    f"{', '.join(OPT_IN)} (large and sobol: minutes each; against: with "
+                    f"{', '.join(OPT_IN)} (search, large and sobol: minutes each; against: with "
                     "--against; profile: minutes, with Linux perf).")
     parser.add_argument("--only", action="append", choices=PARTS, metavar="PART",
                         help=f"run only this part (repeatable): {', '.join(PARTS)}")

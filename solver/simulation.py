@@ -35,15 +35,14 @@ MAX_CELLS_PER_SHOT = 8
 # shots in flight up to which every pair is tested without a look at the cells, and what a
 # candidate of the cells' sweep costs against a pair's box test in the every-pair loop: above
 # the first, each drift sweeps the cells where that cost times their candidates is less than
-# the pairs'. With the cost anywhere from 1 to 8 each scene ran as fast as the faster of the two
-# searches forced (kernel times, interleaved): the bench's clouds of 150-3000 shots in flight,
-# where the cells won up to 6x, and Table 1's jet in 2D and 3D, 10x denser on a wider nozzle,
-# 25-750 in flight, where every pair won up to 1.8x (its shots cross the scene in a few steps,
-# so the cells, sized by the step's travel, hold most of them each). Measured before the every-
-# pair search's sort and sweep, which made it up to 1.8x faster than the cells on the clouds of
-# 300-3000 too; the cost, not calibrated again, still takes the cells there (at 1e4, rightly)
+# the pairs'. The cost from `peen-doe bench --only search` (each scene with either search
+# forced, and the choice at costs 4 to 96; README): at 48 every scene ran within 1.04-1.10 of
+# the faster search (clouds of 300-10,000 shots in flight in 2D and 3D, the dense jet and
+# Table 1's at steps of 2500-156 us). The cost of 4 it replaced, calibrated before the every-
+# pair search's sort and sweep, took the cells where every pair was 2-3x faster: the 3D clouds
+# of 300-1000 shots, and the dense jet at steps of 312 us and less
 ALL_PAIRS_MAX = {2: 64, 3: 160}
-CELL_COST = 4.0
+CELL_COST = 48.0
 # s beyond the last emission before a run is cut (status max_time): a slow shot bouncing at
 # C_r 0.9 far from the axis, where the wall jet is weak, takes about 3 s to settle and slide out
 DEFAULT_TIME_MARGIN = 10.0

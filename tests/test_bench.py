@@ -82,6 +82,20 @@ def test_study_part(monkeypatch):
     assert [r["workers"] for r in study.rows] == [1, 2, "ratio", "capacity"]
 
 
+def test_search_part_times_each_search_and_they_find_the_same_collisions():
+    from solver import simulation
+
+    before = (dict(simulation.ALL_PAIRS_MAX), simulation.CELL_COST)
+    search = bench.search_part(costs=(48.0,), repeats=1, quick=True)
+    assert (dict(simulation.ALL_PAIRS_MAX), simulation.CELL_COST) == before  # restored
+    assert [r["scene"] for r in search.rows] == list(bench.search_scenes(quick=True))
+    assert all(r["same_collisions"] for r in search.rows)  # (hundreds in the clouds and jets)
+    for r in search.rows:  # one of the two forced searches is the faster: its ratio is 1
+        assert min(r["cells_ratio"], r["every pair_ratio"]) == 1.0
+        assert r["cost 48_s"] > 0
+    assert "Worst ratio over the scenes" in search.body
+
+
 def test_large_part():
     large = bench.large_part(shots=(20, 40), repeats=1, dense_shots=(30,))
     assert [(r["jet"], r["shots"], r["events"]) for r in large.rows] == [
