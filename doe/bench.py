@@ -1052,7 +1052,8 @@ def search_part(costs: Sequence[float] = SEARCH_COSTS, repeats: int = 5,
     body = "\n".join([
         "The drift chooses its contact search: every pair's boxes (sorted and swept on x, each "
         "shot rescanned against every box after a contact) up to `ALL_PAIRS_MAX` shots in "
-        "flight (64 in 2D, 160 in 3D), above it whichever is cheaper by its estimate, "
+        f"flight ({default_pairs[2]} in 2D, {default_pairs[3]} in 3D), above it whichever is "
+        "cheaper by its estimate, "
         "`CELL_COST` times the cells' candidates against half the pairs "
         "(`solver/simulation.py`). Each scene's kernel time with the cells forced, every pair "
         "forced and the choice at each cost; in brackets, against the faster of the two forced "
