@@ -1040,6 +1040,7 @@ def search_part(costs: Sequence[float] = SEARCH_COSTS, repeats: int = 5,
         faster = min(medians["cells"], medians["every pair"])
         m = result.metrics
         row = {"scene": label, "in_flight": m["shot_steps"] / max(m["steps"], 1.0),
+               "shot_collisions": collisions["every pair"],
                "same_collisions": len(set(collisions.values())) == 1,
                **{f"{name}_s": v for name, v in medians.items()},
                **{f"{name}_ratio": v / faster for name, v in medians.items()}}

@@ -89,10 +89,10 @@ def test_search_part_times_each_search_and_they_find_the_same_collisions():
     search = bench.search_part(costs=(48.0,), repeats=1, quick=True)
     assert (dict(simulation.ALL_PAIRS_MAX), simulation.CELL_COST) == before  # restored
     assert [r["scene"] for r in search.rows] == list(bench.search_scenes(quick=True))
-    assert all(r["same_collisions"] for r in search.rows)  # (hundreds in the clouds and jets)
-    for r in search.rows:  # one of the two forced searches is the faster: its ratio is 1
-        assert min(r["cells_ratio"], r["every pair_ratio"]) == 1.0
-        assert r["cost 48_s"] > 0
+    # the two searches, and the choice between them, find as many collisions on every scene
+    assert all(r["same_collisions"] for r in search.rows)
+    assert min(r["shot_collisions"] for r in search.rows) > 0
+    assert all(r["cost 48_s"] > 0 for r in search.rows)
     assert "Worst ratio over the scenes" in search.body
 
 
