@@ -25,8 +25,8 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
   Table 1 at several steps, for candidate values of the choice's cost constant
   (``solver.simulation.CELL_COST``): how far each leaves the kernel from the faster search.
 * ``large`` (opt-in, minutes): a 3D scene of 1e6 shots at Table 1's 5 kg/min, and the peak
-  memory of 1e4, 1e5 and 1e6 shots; a dense jet (ten times the flow) at 1e4 and 1e5 shots, its
-  cost per shot-step against the shots in flight.
+  memory of 1e4, 1e5 and 1e6 shots; the dense jet's geometry (a wider nozzle and plate) at mass
+  flows of 5-100 kg/min: the cost per step against the shots in flight, as a power law.
 * ``sobol`` (opt-in, minutes): a 3072-run Sobol study over Table 2 (N = 256, second order).
 * ``against`` (with ``--against PATH``): the reference scenes run by this code and by another
   checkout (an earlier commit, say) in pairs of processes at once, one per core: the ratio of
@@ -82,7 +82,11 @@ LARGE_SHOTS = (10_000, 100_000, 1_000_000)
 LARGE_TARGET_S = 5.0  # a 3D blast of 1e6 shots at 5 kg/min on one core (issue 17)
 DENSE_JET = {"nozzle": {"mass_flow_kg_min": 50.0, "diameter_mm": 30.0},
              "plate": {"half_width_mm": 300.0}}  # ten times Table 1's flow, an exit that passes it
-DENSE_SHOTS = (10_000, 100_000)
+# the dense jet's geometry at these mass flows (kg/min), with DENSE_SHOTS_PER_KG_MIN shots per
+# kg/min, so that every flow emits for the same time (0.8 s) and the shots in flight grow with
+# the flow, not with the run's length (its ramp-up and tail are the same share of each run)
+DENSE_FLOWS = (5.0, 10.0, 20.0, 50.0, 100.0)
+DENSE_SHOTS_PER_KG_MIN = 2000
 SOBOL_TARGET_S = 600.0
 STUDY_RATIO_TARGET = 1.8
 INTERLEAVED_REPEATS = 41  # runs per median of the scene and switches parts: a run is a few ms
@@ -1076,33 +1080,41 @@ def search_part(costs: Sequence[float] = SEARCH_COSTS, repeats: int = 5,
 # --------------------------------------------------------------------------------------------
 
 
-def large_scene(shots: int, events: bool = False, dense: bool = False) -> dict:
+def large_scene(shots: int, events: bool = False, dense: bool = False,
+                mass_flow: float | None = None) -> dict:
     """Table 1 in 3D (5 kg/min of 1.18 mm shot) with `shots` shots; events only when asked.
-    dense: the DENSE_JET, ten times the mass flow on a wider nozzle and plate."""
+    dense: the DENSE_JET, ten times the mass flow on a wider nozzle and plate (mass_flow: its
+    geometry at this flow, kg/min, instead)."""
     scene = _with({"dimension": 3, "shots": int(shots), "seed": 1}, outputs={"events": events})
-    return _with(scene, **DENSE_JET) if dense else scene
+    if not dense:
+        return scene
+    scene = _with(scene, **DENSE_JET)
+    return scene if mass_flow is None else _with(scene, nozzle={"mass_flow_kg_min": mass_flow})
 
 
 def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
-               timeout: float = 1800.0, dense_shots: Sequence[int] = DENSE_SHOTS) -> Section:
+               timeout: float = 1800.0, dense_flows: Sequence[float] = DENSE_FLOWS,
+               shots_per_kg_min: int = DENSE_SHOTS_PER_KG_MIN) -> Section:
     """Wall time and peak memory of 3D Table 1 scenes of growing size, each in a fresh process
     (after a warm-up run of the same specialisation); events off, and on for the middle size;
-    then the dense jet's (DENSE_JET) at dense_shots."""
+    then the dense jet's geometry (DENSE_JET) at dense_flows, shots_per_kg_min shots per kg/min,
+    and the power of the shots in flight that its cost per step grows as."""
     rows = []
-    cases = [(n, False, False) for n in shots]
+    cases = [(n, False, None) for n in shots]
     if len(shots) > 1:
-        cases.append((shots[len(shots) // 2], True, False))
-    cases += [(n, False, True) for n in dense_shots]
-    for n, events, dense in cases:
-        scene = large_scene(n, events, dense)
-        warm = large_scene(10, events, dense)
+        cases.append((shots[len(shots) // 2], True, None))
+    cases += [(int(shots_per_kg_min * flow), False, flow) for flow in dense_flows]
+    for n, events, flow in cases:
+        dense = flow is not None
+        scene = large_scene(n, events, dense, flow)
+        warm = large_scene(10, events, dense, flow)
         results = []
         for _ in range(repeats if n < max(shots) or repeats < 3 else max(2, repeats - 1)):
             got, finished = _python_child("memory", {"scene": scene, "warm": warm}, timeout)
             if not got:
                 break
             results.append(got[0])
-        jet = "dense" if dense else "Table 1"
+        jet = f"dense geometry, {flow:g} kg/min" if dense else "Table 1"
         if not results:
             rows.append({"jet": jet, "shots": n, "events": events, "timed_out_s": timeout})
             continue
@@ -1116,6 +1128,8 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                      "ns_per_shot_step": med["kernel_s"] / max(first["shot_steps"], 1.0) * 1e9,
                      "collisions_per_shot_step": first["shot_collisions"]
                      / max(first["shot_steps"], 1.0),
+                     "us_per_step": med["kernel_s"] / max(first["steps"], 1.0) * 1e6,
+                     "collisions_per_step": first["shot_collisions"] / max(first["steps"], 1.0),
                      "status": first["status"], "totals": [r["total_s"] for r in results],
                      "shot_collisions": first["shot_collisions"]})
     table = []
@@ -1130,6 +1144,19 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                       f"{r['collisions_per_shot_step']:.3f}",
                       f"{r['rss_before_mb']:.0f} MB", f"{r['peak_rss_mb']:.0f} MB",
                       r["repeats"]])
+    scaling = ""
+    dense_rows = [r for r in rows if r["jet"].startswith("dense") and "total_s" in r]
+    if len(dense_rows) > 1:
+        log_flight = np.log([r["in_flight"] for r in dense_rows])
+        cost = np.polyfit(log_flight, np.log([r["us_per_step"] for r in dense_rows]), 1)[0]
+        meets = np.polyfit(log_flight, np.log([max(r["collisions_per_step"], 1e-9)
+                                               for r in dense_rows]), 1)[0]
+        scaling = (f"The dense geometry from {dense_rows[0]['jet'].split(', ')[1]} to "
+                   f"{dense_rows[-1]['jet'].split(', ')[1]}: the cost per step grows as the "
+                   f"shots in flight to the power {cost:.2f} (least squares on the logs; linear "
+                   f"is 1: {_verdict(cost <= 1.1)}), the collisions per step as its power "
+                   f"{meets:.2f}. A step's swept boxes are its travel long, so the every-pair "
+                   "search that such a jet takes reads every shot's box after each contact.")
     million = [r for r in rows if r["shots"] == max(shots) and not r["events"]
                and r["jet"] == "Table 1" and "total_s" in r]
     verdict = ""
@@ -1144,20 +1171,21 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         "histograms on, per-shot events off unless marked; each scene in a fresh process after "
         "a warm-up run; wall time of simulate() and the process's peak resident memory "
         "(VmHWM on Linux, else getrusage ru_maxrss), before the scene (after import and "
-        "warm-up) and at the end. Medians of the runs in the last column. The dense jet: ten "
-        f"times the mass flow ({DENSE_JET['nozzle']['mass_flow_kg_min']:g} kg/min) from a "
-        f"{DENSE_JET['nozzle']['diameter_mm']:g} mm nozzle onto a plate "
-        f"{2 * DENSE_JET['plate']['half_width_mm']:g} mm wide, so that the exit passes it; its "
-        "cost per shot-step, against Table 1's and at two sizes, shows how the contact search "
-        "scales with the shots in flight (the jet's swept boxes, a step's travel tall, make the "
-        "drift choose the every-pair search over the cells: after a contact it reads every "
-        "shot's box).",
+        "warm-up) and at the end. Medians of the runs in the last column. The dense geometry: "
+        f"a {DENSE_JET['nozzle']['diameter_mm']:g} mm nozzle onto a plate "
+        f"{2 * DENSE_JET['plate']['half_width_mm']:g} mm wide, so that the exit passes up to "
+        f"ten times Table 1's flow and more ({DENSE_JET['nozzle']['mass_flow_kg_min']:g} "
+        f"kg/min is the dense jet), {shots_per_kg_min} shots per kg/min: each flow emits for "
+        "the same "
+        "time, so the shots in flight grow with the flow, not with the run's length.",
         "",
         _table(["jet", "shots", "events", "time per scene", "shots/s", "mean in flight",
                 "ns per shot-step (kernel)", "collisions per shot-step",
                 "peak RSS before the scene", "peak RSS after", "runs"], table),
         "",
         verdict,
+        "",
+        scaling,
     ])
     return Section("large", "A million shots in 3D, and memory against shots", body, rows)
 
@@ -1417,7 +1445,8 @@ def _run_part(part: str, quick: bool, repeats: int | None, out_dir: Path,
         return search_part(repeats=rep or (1 if quick else 5), quick=quick)
     if part == "large":
         if quick:
-            return large_part(shots=(10_000, 100_000), repeats=rep or 1)
+            return large_part(shots=(10_000, 100_000), repeats=rep or 1,
+                              dense_flows=(5.0, 20.0, 50.0), shots_per_kg_min=400)
         return large_part(repeats=rep or 3)
     if part == "sobol":
         return sobol_part(N=32 if quick else 256)

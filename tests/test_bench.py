@@ -97,11 +97,15 @@ def test_search_part_times_each_search_and_they_find_the_same_collisions():
 
 
 def test_large_part():
-    large = bench.large_part(shots=(20, 40), repeats=1, dense_shots=(30,))
+    large = bench.large_part(shots=(20, 40), repeats=1, dense_flows=(5.0, 50.0),
+                             shots_per_kg_min=4)
     assert [(r["jet"], r["shots"], r["events"]) for r in large.rows] == [
         ("Table 1", 20, False), ("Table 1", 40, False), ("Table 1", 40, True),
-        ("dense", 30, False)]
+        ("dense geometry, 5 kg/min", 20, False), ("dense geometry, 50 kg/min", 200, False)]
     assert all(r["peak_rss_mb"] > 0 and r["in_flight"] > 0 for r in large.rows)
+    dense = large.rows[-2:]
+    assert dense[1]["in_flight"] > 3 * dense[0]["in_flight"]  # (the same emission time)
+    assert "to the power" in large.body
 
 
 def test_sobol_part():
