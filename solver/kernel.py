@@ -1260,8 +1260,12 @@ def _drift(kin, tag, n, h, t_step, p, flow, drag, contacts, queue, counters, his
                     listed[k] = True
                     nearby[count_nearby] = k
                     count_nearby += 1
-                if first_pending < n_pending and covers_pending(
+                if first_pending < n_pending and (
+                        tag[k, HELD] or kin[k, LOCAL_TIME] >= h
+                        or not boxes_apart(boxes, spots, k)) and covers_pending(
                         kin, tag, k, pending, first_pending, n_pending, 2.0 * p.radius, sizes):
+                    # (a shot in flight whose box misses the spots' covers none of them: its
+                    # centre stays within its box, a spot's within the spots' box)
                     to_release_events(kin, tag, pending, first_pending, n_pending, h, p, sizes,
                                       boxes)  # back to RELEASE events, at which release looks
                     # again (as if they had stood from the start)
