@@ -36,7 +36,7 @@ MAX_CELLS_PER_SHOT = 8
 # candidate of the cells' sweep costs against a pair's box test in the every-pair loop: above
 # the first, each drift sweeps the cells where that cost times their candidates is less than
 # the pairs'. The cost from `peen-doe bench --only search` (each scene with either search
-# forced, and the choice at costs 4 to 96; README): at 48 every scene ran within 1.04-1.10 of
+# forced, and the choice at costs 4 to 96; README): at 48 every scene ran within 1.01-1.04 of
 # the faster search (clouds of 300-10,000 shots in flight in 2D and 3D, the dense jet and
 # Table 1's at steps of 2500-156 us). The cost of 4 it replaced, calibrated before the every-
 # pair search's sort and sweep, took the cells where every pair was 2-3x faster: the 3D clouds
