@@ -636,19 +636,24 @@ def scaling_part(targets: Sequence[float] = SCALING_TARGETS, repeats: int = 3,
     return Section("scaling", "Cost per step against shots in flight", body, rows, figures)
 
 
+def _log_slope(x: Sequence[float], y: Sequence[float]) -> float:
+    """The power p of y ~ x^p: the least-squares slope of log y against log x."""
+    return float(np.polyfit(np.log10(x), np.log10(y), 1)[0])
+
+
 def _scaling_fits(rows: list[dict]) -> dict[str, dict]:
     fits = {}
     for series in dict.fromkeys(r["series"] for r in rows):
         pts = [r for r in rows if r["series"] == series and "in_flight" in r]
         if len(pts) < 2:
             continue
-        x = np.log10([r["in_flight"] for r in pts])
-        y = np.log10([r["us_per_step"] for r in pts])
-        slope = float(np.polyfit(x, y, 1)[0])
-        big = [(a, b) for a, b in zip(x, y, strict=True) if a >= 3.0 - 0.1]
-        slope_big = float(np.polyfit(*zip(*big, strict=True), 1)[0]) if len(big) >= 2 else None
+        x = [r["in_flight"] for r in pts]
+        y = [r["us_per_step"] for r in pts]
+        slope = _log_slope(x, y)
+        big = [(a, b) for a, b in zip(x, y, strict=True) if math.log10(a) >= 3.0 - 0.1]
+        slope_big = _log_slope(*zip(*big, strict=True)) if len(big) >= 2 else None
         fits[series] = {"slope": slope, "slope_1e3": slope_big, "points": len(pts),
-                        "low": 10 ** x.min(), "high": 10 ** x.max()}
+                        "low": min(x), "high": max(x)}
     return fits
 
 
@@ -1116,12 +1121,14 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
             results.append(got[0])
         jet = f"dense geometry, {flow:g} kg/min" if dense else "Table 1"
         if not results:
-            rows.append({"jet": jet, "shots": n, "events": events, "timed_out_s": timeout})
+            rows.append({"jet": jet, "mass_flow_kg_min": flow, "shots": n, "events": events,
+                         "timed_out_s": timeout})
             continue
         med = {key: statistics.median(r[key] for r in results)
                for key in ("total_s", "kernel_s", "peak_rss_mb", "rss_before_mb")}
         first = results[0]
-        rows.append({"jet": jet, "shots": n, "events": events, **med, "repeats": len(results),
+        rows.append({"jet": jet, "mass_flow_kg_min": flow, "shots": n, "events": events, **med,
+                     "repeats": len(results),
                      "shots_per_s": n / med["total_s"],
                      "shot_steps_per_s": first["shot_steps"] / med["kernel_s"],
                      "in_flight": first["shot_steps"] / max(first["steps"], 1.0),
@@ -1145,14 +1152,14 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                       f"{r['rss_before_mb']:.0f} MB", f"{r['peak_rss_mb']:.0f} MB",
                       r["repeats"]])
     scaling = ""
-    dense_rows = [r for r in rows if r["jet"].startswith("dense") and "total_s" in r]
+    dense_rows = [r for r in rows if r["mass_flow_kg_min"] is not None and "total_s" in r]
     if len(dense_rows) > 1:
-        log_flight = np.log([r["in_flight"] for r in dense_rows])
-        cost = np.polyfit(log_flight, np.log([r["us_per_step"] for r in dense_rows]), 1)[0]
-        meets = np.polyfit(log_flight, np.log([max(r["collisions_per_step"], 1e-9)
-                                               for r in dense_rows]), 1)[0]
-        scaling = (f"The dense geometry from {dense_rows[0]['jet'].split(', ')[1]} to "
-                   f"{dense_rows[-1]['jet'].split(', ')[1]}: the cost per step grows as the "
+        in_flight = [r["in_flight"] for r in dense_rows]
+        cost = _log_slope(in_flight, [r["us_per_step"] for r in dense_rows])
+        meets = _log_slope(in_flight, [max(r["collisions_per_step"], 1e-9)
+                                       for r in dense_rows])
+        scaling = (f"The dense geometry from {dense_rows[0]['mass_flow_kg_min']:g} to "
+                   f"{dense_rows[-1]['mass_flow_kg_min']:g} kg/min: the cost per step grows as the "
                    f"shots in flight to the power {cost:.2f} (least squares on the logs; linear "
                    f"is 1: {_verdict(cost <= 1.1)}), the collisions per step as its power "
                    f"{meets:.2f}. A step's swept boxes are its travel long, so the every-pair "
@@ -1176,8 +1183,7 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         f"{2 * DENSE_JET['plate']['half_width_mm']:g} mm wide, so that the exit passes up to "
         f"ten times Table 1's flow and more ({DENSE_JET['nozzle']['mass_flow_kg_min']:g} "
         f"kg/min is the dense jet), {shots_per_kg_min} shots per kg/min: each flow emits for "
-        "the same "
-        "time, so the shots in flight grow with the flow, not with the run's length.",
+        "the same time, so the shots in flight grow with the flow, not with the run's length.",
         "",
         _table(["jet", "shots", "events", "time per scene", "shots/s", "mean in flight",
                 "ns per shot-step (kernel)", "collisions per shot-step",
