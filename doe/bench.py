@@ -26,7 +26,8 @@ Parts (``peen-doe bench --only PART``), each written to ``results/bench/<part>.m
   (``solver.simulation.CELL_COST``): how far each leaves the kernel from the faster search.
 * ``large`` (opt-in, minutes): a 3D scene of 1e6 shots at Table 1's 5 kg/min, and the peak
   memory of 1e4, 1e5 and 1e6 shots; the dense jet's geometry (a wider nozzle and plate) at mass
-  flows of 5-100 kg/min: the cost per step against the shots in flight, as a power law.
+  flows of 5-100 kg/min: the cost per step against the shots in flight, as a power law, and
+  each flow again with contacts off, which prices what the contacts cost per collision.
 * ``sobol`` (opt-in, minutes): a 3072-run Sobol study over Table 2 (N = 256, second order).
 * ``against`` (with ``--against PATH``): the reference scenes run by this code and by another
   checkout (an earlier commit, say) in pairs of processes at once, one per core: the ratio of
@@ -1086,11 +1087,13 @@ def search_part(costs: Sequence[float] = SEARCH_COSTS, repeats: int = 5,
 
 
 def large_scene(shots: int, events: bool = False, dense: bool = False,
-                mass_flow: float | None = None) -> dict:
+                mass_flow: float | None = None, collisions: bool = True) -> dict:
     """Table 1 in 3D (5 kg/min of 1.18 mm shot) with `shots` shots; events only when asked.
     dense: the DENSE_JET, ten times the mass flow on a wider nozzle and plate (mass_flow: its
-    geometry at this flow, kg/min, instead)."""
+    geometry at this flow, kg/min, instead). collisions: False turns shot-shot contacts off."""
     scene = _with({"dimension": 3, "shots": int(shots), "seed": 1}, outputs={"events": events})
+    if not collisions:
+        scene = _with(scene, physics={"shot_collisions": False})
     if not dense:
         return scene
     scene = _with(scene, **DENSE_JET)
@@ -1103,22 +1106,30 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
     """Wall time and peak memory of 3D Table 1 scenes of growing size, each in a fresh process
     (after a warm-up run of the same specialisation); events off, and on for the middle size;
     then the dense jet's geometry (DENSE_JET) at dense_flows, shots_per_kg_min shots per kg/min,
-    and the power of the shots in flight that its cost per step grows as."""
+    and the power of the shots in flight that its cost per step grows as; each dense flow also
+    with shot-shot contacts off, so that what the contacts cost per collision is the difference
+    (the search for them, the pair tests, the events and the collisions themselves)."""
     rows = []
     cases = [(n, False, None) for n in shots]
     if len(shots) > 1:
         cases.append((shots[len(shots) // 2], True, None))
     cases += [(int(shots_per_kg_min * flow), False, flow) for flow in dense_flows]
-    for n, events, flow in cases:
-        dense = flow is not None
-        scene = large_scene(n, events, dense, flow)
-        warm = large_scene(10, events, dense, flow)
+
+    def timed(scene: dict, warm: dict, runs: int) -> list[dict]:
         results = []
-        for _ in range(repeats if n < max(shots) or repeats < 3 else max(2, repeats - 1)):
+        for _ in range(runs):
             got, finished = _python_child("memory", {"scene": scene, "warm": warm}, timeout)
             if not got:
                 break
             results.append(got[0])
+        return results
+
+    for n, events, flow in cases:
+        dense = flow is not None
+        scene = large_scene(n, events, dense, flow)
+        warm = large_scene(10, events, dense, flow)
+        results = timed(scene, warm, repeats if n < max(shots) or repeats < 3
+                        else max(2, repeats - 1))
         jet = f"dense geometry, {flow:g} kg/min" if dense else "Table 1"
         if not results:
             rows.append({"jet": jet, "mass_flow_kg_min": flow, "shots": n, "events": events,
@@ -1139,16 +1150,29 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                      "collisions_per_step": first["shot_collisions"] / max(first["steps"], 1.0),
                      "status": first["status"], "totals": [r["total_s"] for r in results],
                      "shot_collisions": first["shot_collisions"]})
+        if dense:  # the same flow without contacts: what the rest of the kernel costs
+            apart = timed(large_scene(n, False, True, flow, collisions=False),
+                          large_scene(10, False, True, flow, collisions=False), len(results))
+            row = rows[-1]
+            if apart and row["collisions_per_shot_step"] > 0:
+                row["ns_per_shot_step_no_contacts"] = statistics.median(
+                    r["kernel_s"] / max(r["shot_steps"], 1.0) for r in apart) * 1e9
+                row["us_per_collision"] = ((row["ns_per_shot_step"]
+                                            - row["ns_per_shot_step_no_contacts"])
+                                           / row["collisions_per_shot_step"] * 1e-3)
     table = []
     for r in rows:
         if "timed_out_s" in r:
             table.append([r["jet"], f"{r['shots']:.0e}", "on" if r["events"] else "off",
-                          f"> {r['timed_out_s']:.0f} s"] + ["-"] * 7)
+                          f"> {r['timed_out_s']:.0f} s"] + ["-"] * 9)
             continue
+        apart = "us_per_collision" in r
         table.append([r["jet"], f"{r['shots']:.0e}", "on" if r["events"] else "off",
                       f"{r['total_s']:.1f} s", f"{r['shots_per_s']:.3g}",
                       f"{r['in_flight']:.0f}", f"{r['ns_per_shot_step']:.0f}",
                       f"{r['collisions_per_shot_step']:.3f}",
+                      f"{r['ns_per_shot_step_no_contacts']:.0f}" if apart else "-",
+                      f"{r['us_per_collision']:.1f}" if apart else "-",
                       f"{r['rss_before_mb']:.0f} MB", f"{r['peak_rss_mb']:.0f} MB",
                       r["repeats"]])
     scaling = ""
@@ -1164,6 +1188,21 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                    f"is 1: {_verdict(cost <= 1.1)}), the collisions per step as its power "
                    f"{meets:.2f}. A step's swept boxes are its travel long, so the every-pair "
                    "search that such a jet takes reads every shot's box after each contact.")
+        priced = [r for r in dense_rows if r.get("us_per_collision", 0.0) > 0.0]
+        if len(priced) > 1:
+            per = _log_slope([r["in_flight"] for r in priced],
+                             [r["us_per_collision"] for r in priced])
+            apart = [r["ns_per_shot_step_no_contacts"] for r in priced]
+            scaling += (f" Without contacts the kernel costs {min(apart):.0f}-{max(apart):.0f} "
+                        "ns a shot-step at these flows. What the contacts cost (the difference "
+                        "to the same flow without them: the searches, including those after "
+                        "plate impacts, the pair tests, the events, the collisions), over the "
+                        "collisions, goes from "
+                        f"{priced[0]['us_per_collision']:.1f} to "
+                        f"{priced[-1]['us_per_collision']:.1f} us a collision, as the shots in "
+                        f"flight to the power {per:.2f}; 0 would be a constant cost per "
+                        "collision, the best a search can do while the collisions per step grow "
+                        "faster than the shots.")
     million = [r for r in rows if r["shots"] == max(shots) and not r["events"]
                and r["jet"] == "Table 1" and "total_s" in r]
     verdict = ""
@@ -1187,6 +1226,7 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         "",
         _table(["jet", "shots", "events", "time per scene", "shots/s", "mean in flight",
                 "ns per shot-step (kernel)", "collisions per shot-step",
+                "ns per shot-step, contacts off", "us per collision (the difference)",
                 "peak RSS before the scene", "peak RSS after", "runs"], table),
         "",
         verdict,

@@ -106,6 +106,11 @@ def test_large_part():
     dense = large.rows[-2:]
     assert dense[1]["in_flight"] > 3 * dense[0]["in_flight"]  # (the same emission time)
     assert "to the power" in large.body
+    # each dense flow's twin without contacts prices a collision: the denser flow's contacts
+    # cost about twice the rest of its kernel (20 shots at 5 kg/min are too few to be sure of)
+    assert all("us_per_collision" in r for r in dense if r["collisions_per_shot_step"] > 0)
+    assert dense[1]["ns_per_shot_step_no_contacts"] > 0 and dense[1]["us_per_collision"] > 0
+    assert "per collision" in large.body
 
 
 def test_sobol_part():
