@@ -56,6 +56,8 @@ INSERTION_MOVES = 8  # per key, before stable_argsort_into turns from insertion 
 EVENTS_PER_SHOT_LIMIT = 10000  # per drift: beyond it a contact cluster is collapsing (warned)
 MAX_SUBSTEPS = 32  # of path_velocity, per shot and step
 NO_AIR = (np.nan, np.nan, np.nan)  # to_instant's air, where it read none
+F32_WIDEN = 2.0 ** -22  # sweep_box's widening of a box before it is rounded to float32
+F32_FLOOR = 1e-30  # [m], the same where a side is near 0
 BOX_MARGIN = 1e-6  # of a shot's radius, added to its swept box: round-off never rejects a pair
 
 Params = namedtuple("Params", [
@@ -488,8 +490,12 @@ def sweep_box(kin, boxes, k, h, radius):
     for c in range(3):
         start = kin[k, X + c]
         end = start + kin[k, VX + c] * span
-        boxes[2 * c, k] = min(start, end) - reach
-        boxes[2 * c + 1, k] = max(start, end) + reach
+        lo = min(start, end) - reach
+        hi = max(start, end) + reach
+        # in single precision, widened by more than its rounding (half an ulp: 2^-24 of the
+        # value, and at most 1e-45 where it is subnormal): the box only grows
+        boxes[2 * c, k] = lo - (abs(lo) * F32_WIDEN + F32_FLOOR)
+        boxes[2 * c + 1, k] = hi + (abs(hi) * F32_WIDEN + F32_FLOOR)
 
 
 @njit(inline="always")
@@ -1481,7 +1487,8 @@ def new_scratch(capacity, cells_per_shot):
     """drift's Scratch for up to capacity shots in flight, and cells_per_shot cells a shot
     (Contacts.max_cells_per_shot; 0 without contacts)."""
     max_cells = cells_per_shot * capacity + 64
-    return Scratch(np.empty((6, capacity)), np.empty(capacity), np.empty(capacity, np.int64),
+    return Scratch(np.empty((6, capacity), np.float32), np.empty(capacity, np.float32),
+                   np.empty(capacity, np.int64),
                    np.empty(2 * capacity, np.int64),
                    np.empty(capacity, np.int64), np.zeros(capacity, np.bool_),
                    np.empty(capacity, np.int64), np.empty(capacity, np.int64),

@@ -54,8 +54,8 @@ def callee_arguments(scene: Mapping) -> dict[str, tuple]:
     cells = (np.empty(0, np.int64),) * 3 + (np.ones(3, np.int64),)  # as fill_cells fills
     rows = np.empty(0, np.int64)  # fast, release's lists
     grid = (0.0,) * 10
-    boxes = np.empty((6, 0))  # the shots' swept boxes, as drift makes them
-    gaps = np.empty(0)
+    scratch = K.new_scratch(0, 0)  # the shots' swept boxes and their gaps, as drift has them
+    boxes, gaps = scratch.boxes, scratch.gaps
     times, ints, _ = k.queue
     return {
         "kick": (kin, tag, i, x, p, flow, drag, counters, sizes, np.empty((3, 0))),

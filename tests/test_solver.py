@@ -632,7 +632,7 @@ def test_the_swept_box_filter_never_rejects_a_pair_that_meets():
     rng = np.random.default_rng(11)
     h = 2e-3
     kin = np.zeros((2, K.KIN_COLUMNS))
-    boxes = np.empty((6, 2))
+    boxes = np.empty_like(K.new_scratch(2, 0).boxes)  # (the kernel's type: single precision)
     met = rejected = 0
     for _ in range(4000):
         radii = rng.uniform(0.2e-3, 1.0e-3, 2)
@@ -656,6 +656,40 @@ def test_the_swept_box_filter_never_rejects_a_pair_that_meets():
             assert not apart, (kin, radii)
         rejected += apart
     assert met > 1000 and rejected > 0.5 * (4000 - met)  # measured: 1573 met, 1636 of 2427
+
+
+def test_a_swept_box_in_single_precision_holds_the_exact_one():
+    """sweep_box keeps boxes as float32, widened before the rounding: every side lies outside
+    the box computed in double precision (so no pair that meets is rejected), by at most 4.5
+    float32 ulps (2^-22 of the side, and the rounding's half ulp); at positions of 0.1 m plain
+    rounding would move half the sides inwards. A tenth of the shots have a side within 1e-12 m
+    of 0, where the spacing of float32 is finest."""
+    from solver import kernel as K
+
+    rng = np.random.default_rng(5)
+    n, h, radius = 3000, 2.5e-3, 0.59e-3
+    reach = radius * (1.0 + K.BOX_MARGIN)
+    kin = np.zeros((n, K.KIN_COLUMNS))
+    kin[:, K.X:K.Z + 1] = rng.normal(0.0, 0.1, (n, 3))
+    kin[:n // 10, K.X:K.Z + 1] = reach + rng.normal(0.0, 1e-12, (n // 10, 3))
+    kin[:, K.VX:K.VZ + 1] = rng.normal(0.0, 30.0, (n, 3))
+    kin[:n // 10, K.VX:K.VZ + 1] = 0.0
+    kin[:, K.LOCAL_TIME] = rng.uniform(0.0, h, n)
+    boxes = K.new_scratch(n, 0).boxes
+    for k in range(n):
+        K.sweep_box(kin, boxes, k, h, radius)
+    span = h - kin[:, K.LOCAL_TIME]
+    for c in range(3):
+        start = kin[:, K.X + c]
+        end = start + kin[:, K.VX + c] * span
+        exact = (np.minimum(start, end) - reach, np.maximum(start, end) + reach)
+        for side, sign in ((0, -1.0), (1, 1.0)):
+            kept = boxes[2 * c + side].astype(float)
+            outside = sign * (kept - exact[side])
+            assert np.all(outside >= 0.0)
+            ulp = np.spacing(np.abs(boxes[2 * c + side])).astype(float)
+            assert np.all(outside <= 4.5 * ulp + K.F32_FLOOR)
+        assert np.abs(exact[0][:n // 10]).max() < 1e-11  # (the sides near 0 are there)
 
 
 def test_a_scene_is_the_object_its_dataclass_would_build_and_stays_frozen():
