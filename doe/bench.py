@@ -1115,21 +1115,27 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         cases.append((shots[len(shots) // 2], True, None))
     cases += [(int(shots_per_kg_min * flow), False, flow) for flow in dense_flows]
 
-    def timed(scene: dict, warm: dict, runs: int) -> list[dict]:
-        results = []
+    def timed(scenes: Sequence[tuple[dict, dict]], runs: int) -> list[list[dict]]:
+        """Each (scene, warm-up) runs times, the scenes in turn (a drift of the machine's
+        speed moves them alike); the runs of each, up to the first that timed out."""
+        results: list[list[dict]] = [[] for _ in scenes]
         for _ in range(runs):
-            got, finished = _python_child("memory", {"scene": scene, "warm": warm}, timeout)
-            if not got:
-                break
-            results.append(got[0])
+            for (scene, warm), done in zip(scenes, results, strict=True):
+                got, finished = _python_child("memory", {"scene": scene, "warm": warm},
+                                              timeout)
+                if not got:
+                    return [r[:min(map(len, results))] for r in results]
+                done.append(got[0])
         return results
 
     for n, events, flow in cases:
         dense = flow is not None
-        scene = large_scene(n, events, dense, flow)
-        warm = large_scene(10, events, dense, flow)
-        results = timed(scene, warm, repeats if n < max(shots) or repeats < 3
-                        else max(2, repeats - 1))
+        scenes = [(large_scene(n, events, dense, flow), large_scene(10, events, dense, flow))]
+        if dense:  # the same flow without contacts: what the rest of the kernel costs
+            scenes.append((large_scene(n, False, True, flow, collisions=False),
+                           large_scene(10, False, True, flow, collisions=False)))
+        results, *apart = timed(scenes, repeats if n < max(shots) or repeats < 3
+                                else max(2, repeats - 1))
         jet = f"dense geometry, {flow:g} kg/min" if dense else "Table 1"
         if not results:
             rows.append({"jet": jet, "mass_flow_kg_min": flow, "shots": n, "events": events,
@@ -1150,16 +1156,16 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                      "collisions_per_step": first["shot_collisions"] / max(first["steps"], 1.0),
                      "status": first["status"], "totals": [r["total_s"] for r in results],
                      "shot_collisions": first["shot_collisions"]})
-        if dense:  # the same flow without contacts: what the rest of the kernel costs
-            apart = timed(large_scene(n, False, True, flow, collisions=False),
-                          large_scene(10, False, True, flow, collisions=False), len(results))
+        if apart and apart[0] and first["shot_collisions"] > 0:  # priced run by run: the
+            # median of each pair's difference (run in turn), over the collisions
             row = rows[-1]
-            if apart and row["collisions_per_shot_step"] > 0:
-                row["ns_per_shot_step_no_contacts"] = statistics.median(
-                    r["kernel_s"] / max(r["shot_steps"], 1.0) for r in apart) * 1e9
-                row["us_per_collision"] = ((row["ns_per_shot_step"]
-                                            - row["ns_per_shot_step_no_contacts"])
-                                           / row["collisions_per_shot_step"] * 1e-3)
+            row["ns_per_shot_step_no_contacts"] = statistics.median(
+                r["kernel_s"] / max(r["shot_steps"], 1.0) for r in apart[0]) * 1e9
+            row["us_per_collision"] = statistics.median(
+                (on["kernel_s"] / max(on["shot_steps"], 1.0)
+                 - off["kernel_s"] / max(off["shot_steps"], 1.0))
+                / row["collisions_per_shot_step"] * 1e6
+                for on, off in zip(results, apart[0], strict=True))
     table = []
     for r in rows:
         if "timed_out_s" in r:
