@@ -474,12 +474,13 @@ def on_parabola(kin, i, t, h, p):
 
 @njit(inline="always")
 def sweep_box(kin, boxes, k, h, radius):
-    """Column k of boxes: the box that shot k's sphere (of the given radius) sweeps on its
-    straight path over the rest of the drift, (x_lo, x_hi, y_lo, y_hi, z_lo, z_hi); empty for a
-    shot out of the drift's searches (its time at h). Two shots can only touch within the drift
-    if their boxes overlap, so this one comparison per axis rejects most pairs before pair_hit
-    (a rejected pair is never tested exactly; a box is made again whenever its shot's path
-    changes: a contact, leaving the nozzle)."""
+    """Column k of boxes (float32, each side rounded outwards): the box that shot k's sphere
+    (of the given radius) sweeps on its straight path over the rest of the drift, (x_lo, x_hi,
+    y_lo, y_hi, z_lo, z_hi); empty for a shot out of the drift's searches (its time at h). Two
+    shots can only touch within the drift if their boxes overlap, so this one comparison per
+    axis rejects most pairs before pair_hit (a rejected pair is never tested exactly; a box is
+    made again whenever its shot's path changes: a contact, leaving the nozzle). Single
+    precision halves what the every-pair scan after a contact reads, which bounds its speed."""
     span = h - kin[k, LOCAL_TIME]
     if span <= 0.0:
         for c in range(3):
