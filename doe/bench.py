@@ -1100,6 +1100,11 @@ def large_scene(shots: int, events: bool = False, dense: bool = False,
     return scene if mass_flow is None else _with(scene, nozzle={"mass_flow_kg_min": mass_flow})
 
 
+def _kernel_per_shot_step(run: Mapping) -> float:
+    """A memory child's kernel seconds per shot-step."""
+    return run["kernel_s"] / max(run["shot_steps"], 1.0)
+
+
 def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                timeout: float = 1800.0, dense_flows: Sequence[float] = DENSE_FLOWS,
                shots_per_kg_min: int = DENSE_SHOTS_PER_KG_MIN) -> Section:
@@ -1134,8 +1139,8 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         if dense:  # the same flow without contacts: what the rest of the kernel costs
             scenes.append((large_scene(n, False, True, flow, collisions=False),
                            large_scene(10, False, True, flow, collisions=False)))
-        results, *apart = timed(scenes, repeats if n < max(shots) or repeats < 3
-                                else max(2, repeats - 1))
+        results, *twin = timed(scenes, repeats if n < max(shots) or repeats < 3
+                               else max(2, repeats - 1))
         jet = f"dense geometry, {flow:g} kg/min" if dense else "Table 1"
         if not results:
             rows.append({"jet": jet, "mass_flow_kg_min": flow, "shots": n, "events": events,
@@ -1156,29 +1161,28 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
                      "collisions_per_step": first["shot_collisions"] / max(first["steps"], 1.0),
                      "status": first["status"], "totals": [r["total_s"] for r in results],
                      "shot_collisions": first["shot_collisions"]})
-        if apart and apart[0] and first["shot_collisions"] > 0:  # priced run by run: the
+        if twin and twin[0] and first["shot_collisions"] > 0:  # priced run by run: the
             # median of each pair's difference (run in turn), over the collisions
             row = rows[-1]
             row["ns_per_shot_step_no_contacts"] = statistics.median(
-                r["kernel_s"] / max(r["shot_steps"], 1.0) for r in apart[0]) * 1e9
+                map(_kernel_per_shot_step, twin[0])) * 1e9
             row["us_per_collision"] = statistics.median(
-                (on["kernel_s"] / max(on["shot_steps"], 1.0)
-                 - off["kernel_s"] / max(off["shot_steps"], 1.0))
+                (_kernel_per_shot_step(on) - _kernel_per_shot_step(off))
                 / row["collisions_per_shot_step"] * 1e6
-                for on, off in zip(results, apart[0], strict=True))
+                for on, off in zip(results, twin[0], strict=True))
     table = []
     for r in rows:
         if "timed_out_s" in r:
             table.append([r["jet"], f"{r['shots']:.0e}", "on" if r["events"] else "off",
                           f"> {r['timed_out_s']:.0f} s"] + ["-"] * 9)
             continue
-        apart = "us_per_collision" in r
+        has_price = "us_per_collision" in r
         table.append([r["jet"], f"{r['shots']:.0e}", "on" if r["events"] else "off",
                       f"{r['total_s']:.1f} s", f"{r['shots_per_s']:.3g}",
                       f"{r['in_flight']:.0f}", f"{r['ns_per_shot_step']:.0f}",
                       f"{r['collisions_per_shot_step']:.3f}",
-                      f"{r['ns_per_shot_step_no_contacts']:.0f}" if apart else "-",
-                      f"{r['us_per_collision']:.1f}" if apart else "-",
+                      f"{r['ns_per_shot_step_no_contacts']:.0f}" if has_price else "-",
+                      f"{r['us_per_collision']:.1f}" if has_price else "-",
                       f"{r['rss_before_mb']:.0f} MB", f"{r['peak_rss_mb']:.0f} MB",
                       r["repeats"]])
     scaling = ""
@@ -1198,8 +1202,8 @@ def large_part(shots: Sequence[int] = LARGE_SHOTS, repeats: int = 3,
         if len(priced) > 1:
             per = _log_slope([r["in_flight"] for r in priced],
                              [r["us_per_collision"] for r in priced])
-            apart = [r["ns_per_shot_step_no_contacts"] for r in priced]
-            scaling += (f" Without contacts the kernel costs {min(apart):.0f}-{max(apart):.0f} "
+            bare = [r["ns_per_shot_step_no_contacts"] for r in priced]
+            scaling += (f" Without contacts the kernel costs {min(bare):.0f}-{max(bare):.0f} "
                         "ns a shot-step at these flows. What the contacts cost (the difference "
                         "to the same flow without them: the searches, including those after "
                         "plate impacts, the pair tests, the events, the collisions), over the "
